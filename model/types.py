@@ -1,0 +1,255 @@
+"""Request and result types of the in-process detector (the API ``service/`` builds on).
+
+Everything here is plain Python / numpy so that the service can validate and build requests without
+touching torch. Validation raises :class:`InputError`, whose ``field`` names the offending input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+from e3grasp_client.grasps import Grasps
+
+__all__ = [
+    "CameraIntrinsics",
+    "DetectOptions",
+    "DetectionResult",
+    "FrameRequest",
+    "Grasps",
+    "InputError",
+]
+
+# Depth scales outside this range (metres per unit) are not a real sensor's.
+MIN_DEPTH_SCALE = 1e-6
+MAX_DEPTH_SCALE = 1.0
+
+
+class InputError(ValueError):
+    """Invalid detector input; ``field`` names the request field at fault (e.g. ``"intrinsics.fx"``)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+def _finite_positive(name: str, value: Any) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number <= 0:
+        raise InputError(name, f"must be finite and > 0, got {number}")
+    return number
+
+
+def _finite(name: str, value: Any) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise InputError(name, f"must be finite, got {number}")
+    return number
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels (u = column, v = row, origin top-left)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fx", _finite_positive("intrinsics.fx", self.fx))
+        object.__setattr__(self, "fy", _finite_positive("intrinsics.fy", self.fy))
+        object.__setattr__(self, "cx", _finite("intrinsics.cx", self.cx))
+        object.__setattr__(self, "cy", _finite("intrinsics.cy", self.cy))
+
+    @classmethod
+    def from_any(cls, value: Any) -> CameraIntrinsics:
+        """Accept ``CameraIntrinsics``, a mapping with fx, fy, cx, cy (or ``K``), or a 3×3 matrix."""
+        if isinstance(value, CameraIntrinsics):
+            return value
+        if value is None:
+            raise InputError("intrinsics", "required")
+        if isinstance(value, Mapping):
+            if "K" in value and "fx" not in value:
+                return cls.from_any(value["K"])
+            missing = [k for k in ("fx", "fy", "cx", "cy") if k not in value]
+            if missing:
+                raise InputError(f"intrinsics.{missing[0]}", "required")
+            return cls(value["fx"], value["fy"], value["cx"], value["cy"])
+        try:
+            k = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError("intrinsics", "must be a mapping with fx, fy, cx, cy or a 3x3 matrix") from None
+        if k.shape != (3, 3):
+            raise InputError("intrinsics", f"matrix must be 3x3, got shape {k.shape}")
+        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2])
+
+    def scaled(self, sx: float, sy: float) -> CameraIntrinsics:
+        """Intrinsics of the image resized by (sx, sy) (pixel-centre convention, as cv2.resize).
+
+        Pixel centres map as u' + 0.5 = sx · (u + 0.5), so cx' = sx · (cx + 0.5) − 0.5.
+        """
+        return CameraIntrinsics(
+            self.fx * sx, self.fy * sy, sx * (self.cx + 0.5) - 0.5, sy * (self.cy + 0.5) - 0.5
+        )
+
+    def as_matrix(self) -> np.ndarray:
+        """The 3×3 camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class DetectOptions:
+    """Per-request options; every field has a safe default. Units: metres, degrees, pixels.
+
+    Attributes:
+        max_grasps: at most this many grasps are returned (top-k by score).
+        min_score: grasps scoring below this are dropped.
+        nms_distance: grasp NMS translation threshold (m).
+        nms_angle_deg: grasp NMS rotation threshold (degrees), flip-aware.
+        min_width / max_width: the gripper's stroke; predicted widths are clipped into it and grasps
+            that need more than ``max_width`` are dropped.
+        collision_check: test each grasp against the observed point cloud (and drop empty grasps).
+        roi: optional (u_min, v_min, u_max, v_max) box in input-image pixels; grasp centres outside drop.
+        workspace_mask: optional (H, W) bool array of the input image; False pixels are ignored.
+        object_mask: optional (H, W) bool array; grasp centres must land on True pixels.
+        extrinsics: optional 4×4 camera-to-base transform; results are also returned in ``base_frame_id``.
+        frame_id: name of the camera frame echoed in the results.
+        base_frame_id: name of the base frame used with ``extrinsics``.
+        return_heatmap: also return the predicted location heatmap (for overlays).
+    """
+
+    max_grasps: int = 50
+    min_score: float = 0.0
+    nms_distance: float = 0.03
+    nms_angle_deg: float = 30.0
+    min_width: float = 0.0
+    max_width: float = 0.10
+    collision_check: bool = True
+    roi: tuple[float, float, float, float] | None = None
+    workspace_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    object_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    extrinsics: np.ndarray | None = field(default=None, repr=False, compare=False)
+    frame_id: str = "camera"
+    base_frame_id: str = "base"
+    return_heatmap: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_grasps, (int, np.integer)) or isinstance(self.max_grasps, bool):
+            raise InputError("options.max_grasps", f"must be an integer, got {self.max_grasps!r}")
+        if not 1 <= int(self.max_grasps) <= 1000:
+            raise InputError("options.max_grasps", f"must be in [1, 1000], got {self.max_grasps}")
+        min_score = _finite("options.min_score", self.min_score)
+        if not 0.0 <= min_score <= 1.0:
+            raise InputError("options.min_score", f"must be in [0, 1], got {min_score}")
+        _finite_positive("options.nms_distance", self.nms_distance)
+        angle = _finite_positive("options.nms_angle_deg", self.nms_angle_deg)
+        if angle > 180:
+            raise InputError("options.nms_angle_deg", f"must be <= 180, got {angle}")
+        lo = _finite("options.min_width", self.min_width)
+        hi = _finite_positive("options.max_width", self.max_width)
+        if lo < 0 or lo >= hi or hi > 0.5:
+            raise InputError("options.min_width", f"need 0 <= min_width < max_width <= 0.5, got {lo}, {hi}")
+        if self.roi is not None:
+            if len(self.roi) != 4:
+                raise InputError("options.roi", "must be (u_min, v_min, u_max, v_max)")
+            u0, v0, u1, v1 = (_finite("options.roi", x) for x in self.roi)
+            if u1 <= u0 or v1 <= v0:
+                raise InputError("options.roi", f"must have u_max > u_min and v_max > v_min, got {self.roi}")
+            object.__setattr__(self, "roi", (u0, v0, u1, v1))
+        if self.extrinsics is not None:
+            t = np.asarray(self.extrinsics, dtype=np.float64)
+            if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+                raise InputError("options.extrinsics", "must be a finite 4x4 matrix")
+            rot = t[:3, :3]
+            if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-3) or np.linalg.det(rot) < 0:
+                raise InputError("options.extrinsics", "rotation block must be orthonormal with det +1")
+            object.__setattr__(self, "extrinsics", t)
+        for name in ("workspace_mask", "object_mask"):
+            mask = getattr(self, name)
+            if mask is not None:
+                m = np.asarray(mask)
+                if m.ndim != 2:
+                    raise InputError(f"options.{name}", f"must be a 2-D (H, W) array, got shape {m.shape}")
+                object.__setattr__(self, name, m.astype(bool))
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None) -> DetectOptions:
+        """Build from a mapping, rejecting unknown keys by name."""
+        if not values:
+            return cls()
+        known = {f.name for f in fields(cls)}
+        for key in values:
+            if key not in known:
+                raise InputError(f"options.{key}", "unknown option")
+        return cls(**dict(values))
+
+    def with_updates(self, **changes: Any) -> DetectOptions:
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-friendly view of the applied options (arrays reduced to a flag)."""
+        out: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                out[f.name] = value.tolist() if f.name == "extrinsics" else True
+            elif isinstance(value, tuple):
+                out[f.name] = list(value)
+            else:
+                out[f.name] = value
+        return out
+
+
+@dataclass
+class FrameRequest:
+    """One RGB-D frame for :meth:`model.detector.GraspDetector.detect_batch`.
+
+    Attributes:
+        rgb: (H, W, 3) uint8 RGB image.
+        depth: (H, W) depth in sensor units (uint16 or float); 0 or NaN = invalid.
+        intrinsics: camera intrinsics of this image (any form ``CameraIntrinsics.from_any`` takes).
+        depth_scale: metres per depth unit (RealSense D4xx uint16: 0.001).
+        options: detection options.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsics: Any
+    depth_scale: float = 0.001
+    options: DetectOptions = field(default_factory=DetectOptions)
+
+
+@dataclass
+class DetectionResult:
+    """Output of one frame.
+
+    Attributes:
+        grasps: grasps in the camera frame (``options.frame_id``), sorted by descending score.
+        grasps_base: the same grasps in ``options.base_frame_id`` when extrinsics were given.
+        options: the options actually applied.
+        model_id: which weights produced the result (e.g. ``e3gnet-s0@<sha256[:12]>`` or ``random-init``).
+        timings_ms: per-stage wall times (``preprocess``, ``network``, ``postprocess``, ``total``).
+        warnings: human-readable notes (e.g. implausible depth scale).
+        heatmap: (H, W) float32 location heatmap at input resolution, when requested.
+    """
+
+    grasps: Grasps
+    options: DetectOptions
+    model_id: str
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    grasps_base: Grasps | None = None
+    heatmap: np.ndarray | None = field(default=None, repr=False)
+

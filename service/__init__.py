@@ -1,0 +1,1 @@
+"""Service: REST + gRPC over one shared detector and batcher."""

@@ -1,0 +1,1 @@
+"""Training side: synthetic data, labels, datasets, losses, trainer, evaluator. Never imported by service/."""
