@@ -1,0 +1,1 @@
+"""GraspNet-style evaluation: force closure, per-view scoring, toy primitives."""
