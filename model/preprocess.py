@@ -1,0 +1,166 @@
+"""Frame validation and pre-processing: RGB-D + intrinsics → the 6-channel network input.
+
+Channels (E3GNet's geometry-aware input): RGB / 255, normalised depth, and the ray grid
+((u − cx)/fx, (v − cy)/fy). Depth is normalised robustly per frame: (z − median valid z) / scale,
+clipped, 0 where invalid, so the network sees shape rather than distance; the metric depth travels
+beside the tensor for the region sampler and decoding.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from model.config import InputConfig
+from model.geometry import ray_grid
+from model.types import MAX_DEPTH_SCALE, MIN_DEPTH_SCALE, CameraIntrinsics, FrameRequest, InputError
+
+MAX_IMAGE_SIDE = 4096
+MIN_IMAGE_SIDE = 16
+DEPTH_DTYPES = (np.uint16, np.uint32, np.int32, np.float32, np.float64)
+
+
+@dataclass
+class PreparedFrame:
+    """One frame resized to the network input.
+
+    Attributes:
+        rgb: (h, w, 3) uint8 at network size.
+        depth_m: (h, w) float32 metres at network size, 0 = invalid.
+        intrinsics: intrinsics at network size.
+        source_intrinsics: intrinsics of the original frame.
+        source_size: (H, W) of the original frame.
+        scale: (sx, sy) network size / original size.
+        warnings: notes for the response.
+    """
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    intrinsics: CameraIntrinsics
+    source_intrinsics: CameraIntrinsics
+    source_size: tuple[int, int]
+    scale: tuple[float, float]
+    warnings: list[str] = field(default_factory=list)
+
+
+def validate_frame(frame: FrameRequest) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, float]:
+    """Check a frame cheaply; return (rgb, depth, intrinsics, depth_scale) or raise :class:`InputError`."""
+    rgb, depth = frame.rgb, frame.depth
+    if not isinstance(rgb, np.ndarray):
+        raise InputError("rgb", f"must be a numpy array, got {type(rgb).__name__}")
+    if not isinstance(depth, np.ndarray):
+        raise InputError("depth", f"must be a numpy array, got {type(depth).__name__}")
+    if rgb.size == 0:
+        raise InputError("rgb", "is empty")
+    if depth.size == 0:
+        raise InputError("depth", "is empty")
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise InputError("rgb", f"must have shape (H, W, 3), got {rgb.shape}")
+    if rgb.dtype != np.uint8:
+        raise InputError("rgb", f"must be uint8, got {rgb.dtype}")
+    if depth.ndim == 3 and depth.shape[2] == 1:
+        depth = depth[:, :, 0]
+    if depth.ndim != 2:
+        raise InputError("depth", f"must have shape (H, W), got {depth.shape}")
+    if depth.dtype not in DEPTH_DTYPES:
+        raise InputError("depth", f"dtype must be one of uint16, uint32, int32, float32, float64; got {depth.dtype}")
+    if rgb.shape[:2] != depth.shape:
+        raise InputError("depth", f"size {depth.shape[1]}x{depth.shape[0]} != rgb size {rgb.shape[1]}x{rgb.shape[0]}")
+    h, w = depth.shape
+    if min(h, w) < MIN_IMAGE_SIDE or max(h, w) > MAX_IMAGE_SIDE:
+        raise InputError("rgb", f"image sides must be in [{MIN_IMAGE_SIDE}, {MAX_IMAGE_SIDE}], got {w}x{h}")
+    intrinsics = CameraIntrinsics.from_any(frame.intrinsics)
+    try:
+        scale = float(frame.depth_scale)
+    except (TypeError, ValueError):
+        raise InputError("depth_scale", f"must be a number, got {frame.depth_scale!r}") from None
+    if not math.isfinite(scale) or not MIN_DEPTH_SCALE <= scale <= MAX_DEPTH_SCALE:
+        raise InputError("depth_scale", f"must be in [{MIN_DEPTH_SCALE}, {MAX_DEPTH_SCALE}] metres per unit, got {scale}")
+    return rgb, depth, intrinsics, scale
+
+
+def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
+    """Validate and resize one frame to the network input size (intrinsics scaled with it)."""
+    rgb, depth, intrinsics, depth_scale = validate_frame(frame)
+    h, w = depth.shape
+    depth_m = depth.astype(np.float32) * np.float32(depth_scale)
+    depth_m[~np.isfinite(depth_m)] = 0.0
+    valid = (depth_m >= config.min_depth) & (depth_m <= config.max_depth)
+    warnings: list[str] = []
+    if not valid.any():
+        raw_valid = depth_m > 0
+        if raw_valid.any():
+            med = float(np.median(depth_m[raw_valid]))
+            raise InputError(
+                "depth",
+                f"no pixels within [{config.min_depth}, {config.max_depth}] m (median {med:.4g} m): "
+                "check depth_scale",
+            )
+        raise InputError("depth", "no valid depth pixels (all zero or NaN)")
+    depth_m[~valid] = 0.0
+    fraction = float(valid.mean())
+    if fraction < 0.05:
+        warnings.append(f"only {fraction:.1%} of depth pixels are valid")
+    raw = depth.astype(np.float64)[np.isfinite(depth.astype(np.float64)) & (depth > 0)]
+    if raw.size and (raw.size - valid.sum()) > 0.5 * raw.size:
+        warnings.append("over half of the non-zero depth pixels are outside the working range: check depth_scale")
+    sx, sy = config.width / w, config.height / h
+    if (w, h) != (config.width, config.height):
+        interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
+        rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
+        # Nearest keeps invalid zeros from being averaged into fake surfaces.
+        depth_n = cv2.resize(depth_m, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
+    else:
+        rgb_n, depth_n = rgb, depth_m
+    return PreparedFrame(
+        rgb=np.ascontiguousarray(rgb_n),
+        depth_m=np.ascontiguousarray(depth_n, dtype=np.float32),
+        intrinsics=intrinsics.scaled(sx, sy),
+        source_intrinsics=intrinsics,
+        source_size=(h, w),
+        scale=(sx, sy),
+        warnings=warnings,
+    )
+
+
+def normalise_depth(depth_m: torch.Tensor, config: InputConfig) -> torch.Tensor:
+    """(B, 1, H, W) metres → robustly centred depth channel, 0 where invalid."""
+    valid = depth_m > 0
+    flat = depth_m.flatten(1)
+    med = torch.stack(
+        [f[f > 0].median() if bool((f > 0).any()) else f.new_tensor(0.0) for f in flat]
+    ).view(-1, 1, 1, 1)
+    out = ((depth_m - med) / config.depth_norm_scale).clamp(-config.depth_clip, config.depth_clip)
+    return torch.where(valid, out, torch.zeros_like(out))
+
+
+def build_input(
+    rgb: torch.Tensor, depth_m: torch.Tensor, intrinsics: torch.Tensor, config: InputConfig
+) -> torch.Tensor:
+    """Assemble the 6-channel input.
+
+    Args:
+        rgb: (B, 3, H, W) float in [0, 1].
+        depth_m: (B, 1, H, W) metres, 0 = invalid.
+        intrinsics: (B, 4) fx, fy, cx, cy at this resolution.
+
+    Returns:
+        (B, 6, H, W) tensor.
+    """
+    h, w = rgb.shape[-2:]
+    rays = ray_grid(h, w, intrinsics[:, 0], intrinsics[:, 1], intrinsics[:, 2], intrinsics[:, 3])
+    return torch.cat([rgb, normalise_depth(depth_m, config), rays.to(rgb.dtype)], dim=1)
+
+
+def collate(frames: Sequence[PreparedFrame], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Stack prepared frames into tensors: rgb (B,3,H,W) in [0,1], depth (B,1,H,W), intrinsics (B,4)."""
+    rgb = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float().div_(255.0)
+    depth = torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None]
+    k = torch.tensor([[f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy] for f in frames],
+                     dtype=torch.float32)
+    return {"rgb": rgb.to(device), "depth": depth.to(device), "intrinsics": k.to(device)}
