@@ -138,8 +138,13 @@ class E3GNetConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
         parts: dict[str, Any] = {}
         for f in dataclasses.fields(cls):
-            sub_cls = {"encoder": EncoderConfig, "head": HeadConfig, "region": RegionConfig,
-                       "input": InputConfig, "gripper": GripperConfig}[f.name]
+            sub_cls = {
+                "encoder": EncoderConfig,
+                "head": HeadConfig,
+                "region": RegionConfig,
+                "input": InputConfig,
+                "gripper": GripperConfig,
+            }[f.name]
             values = dict(data.get(f.name, {}))
             known = {sf.name for sf in dataclasses.fields(sub_cls)}
             unknown = sorted(set(values) - known)

@@ -106,7 +106,11 @@ class E3GNet(nn.Module):
     # ------------------------------------------------------------------ inference helpers
     @torch.no_grad()
     def propose_centers(
-        self, dense: dict[str, torch.Tensor], depth_m: torch.Tensor, intrinsics: torch.Tensor, num_regions: int | None = None
+        self,
+        dense: dict[str, torch.Tensor],
+        depth_m: torch.Tensor,
+        intrinsics: torch.Tensor,
+        num_regions: int | None = None,
     ) -> dict[str, torch.Tensor]:
         """Heatmap peaks above threshold → 3-D points → farthest point sampling → K region centres.
 
@@ -120,8 +124,12 @@ class E3GNet(nn.Module):
         b, _, hh, ww = heat.shape
         peaks = heat == F.max_pool2d(heat, 3, stride=1, padding=1)
         # Depth at each cell centre pixel of the input (nearest sample; 0 = invalid).
-        cell_v = ((torch.arange(hh, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-2] - 1)
-        cell_u = ((torch.arange(ww, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-1] - 1)
+        cell_v = (
+            ((torch.arange(hh, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-2] - 1)
+        )
+        cell_u = (
+            ((torch.arange(ww, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-1] - 1)
+        )
         # Use the nearest valid depth inside the cell: min-pool over invalid-as-inf.
         d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, math.inf))
         cell_depth = -F.max_pool2d(-d, kernel_size=stride, stride=stride, ceil_mode=True)[..., :hh, :ww]
@@ -168,7 +176,11 @@ class E3GNet(nn.Module):
         regional = self.forward_regions(
             dense["features"], depth_m, centers["uv"], centers["z"], centers["theta"], intrinsics[:, 0]
         )
-        return {**{k: v for k, v in dense.items() if k != "features"}, **{f"center_{k}": v for k, v in centers.items()}, **regional}
+        return {
+            **{k: v for k, v in dense.items() if k != "features"},
+            **{f"center_{k}": v for k, v in centers.items()},
+            **regional,
+        }
 
     def reparameterize(self) -> E3GNet:
         """Fold every MobileOne block into one conv (eval mode); returns self."""

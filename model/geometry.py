@@ -112,7 +112,9 @@ def anchor_angles(num: int, limit_deg: float = 90.0) -> np.ndarray:
     return -limit + step * (np.arange(num) + 0.5)
 
 
-def ray_grid(height: int, width: int, fx: torch.Tensor, fy: torch.Tensor, cx: torch.Tensor, cy: torch.Tensor) -> torch.Tensor:
+def ray_grid(
+    height: int, width: int, fx: torch.Tensor, fy: torch.Tensor, cx: torch.Tensor, cy: torch.Tensor
+) -> torch.Tensor:
     """The 2-channel ray grid ((u − cx)/fx, (v − cy)/fy) for a batch of intrinsics.
 
     Args:

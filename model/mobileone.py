@@ -56,9 +56,7 @@ class MobileOneBlock(nn.Module):
         super().__init__()
         self.in_ch, self.out_ch, self.kernel_size = in_ch, out_ch, kernel_size
         self.stride, self.groups = stride, groups
-        self.branches = nn.ModuleList(
-            [ConvBN(in_ch, out_ch, kernel_size, stride, groups) for _ in range(num_branches)]
-        )
+        self.branches = nn.ModuleList([ConvBN(in_ch, out_ch, kernel_size, stride, groups) for _ in range(num_branches)])
         self.scale = ConvBN(in_ch, out_ch, 1, stride, groups) if kernel_size > 1 else None
         self.identity = nn.BatchNorm2d(in_ch) if in_ch == out_ch and stride == 1 else None
         self.fused: nn.Conv2d | None = None
@@ -102,8 +100,14 @@ class MobileOneBlock(nn.Module):
             return
         kernel, bias = self._fused_kernel_bias()
         conv = nn.Conv2d(
-            self.in_ch, self.out_ch, self.kernel_size, self.stride, self.kernel_size // 2, groups=self.groups,
-            device=kernel.device, dtype=kernel.dtype,
+            self.in_ch,
+            self.out_ch,
+            self.kernel_size,
+            self.stride,
+            self.kernel_size // 2,
+            groups=self.groups,
+            device=kernel.device,
+            dtype=kernel.dtype,
         )
         conv.weight.copy_(kernel)
         conv.bias.copy_(bias)

@@ -80,7 +80,9 @@ def validate_frame(frame: FrameRequest) -> tuple[np.ndarray, np.ndarray, CameraI
     except (TypeError, ValueError):
         raise InputError("depth_scale", f"must be a number, got {frame.depth_scale!r}") from None
     if not math.isfinite(scale) or not MIN_DEPTH_SCALE <= scale <= MAX_DEPTH_SCALE:
-        raise InputError("depth_scale", f"must be in [{MIN_DEPTH_SCALE}, {MAX_DEPTH_SCALE}] metres per unit, got {scale}")
+        raise InputError(
+            "depth_scale", f"must be in [{MIN_DEPTH_SCALE}, {MAX_DEPTH_SCALE}] metres per unit, got {scale}"
+        )
     return rgb, depth, intrinsics, scale
 
 
@@ -98,8 +100,7 @@ def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
             med = float(np.median(depth_m[raw_valid]))
             raise InputError(
                 "depth",
-                f"no pixels within [{config.min_depth}, {config.max_depth}] m (median {med:.4g} m): "
-                "check depth_scale",
+                f"no pixels within [{config.min_depth}, {config.max_depth}] m (median {med:.4g} m): check depth_scale",
             )
         raise InputError("depth", "no valid depth pixels (all zero or NaN)")
     depth_m[~valid] = 0.0
@@ -132,9 +133,7 @@ def normalise_depth(depth_m: torch.Tensor, config: InputConfig) -> torch.Tensor:
     """(B, 1, H, W) metres → robustly centred depth channel, 0 where invalid."""
     valid = depth_m > 0
     flat = depth_m.flatten(1)
-    med = torch.stack(
-        [f[f > 0].median() if bool((f > 0).any()) else f.new_tensor(0.0) for f in flat]
-    ).view(-1, 1, 1, 1)
+    med = torch.stack([f[f > 0].median() if bool((f > 0).any()) else f.new_tensor(0.0) for f in flat]).view(-1, 1, 1, 1)
     out = ((depth_m - med) / config.depth_norm_scale).clamp(-config.depth_clip, config.depth_clip)
     return torch.where(valid, out, torch.zeros_like(out))
 
@@ -161,6 +160,7 @@ def collate(frames: Sequence[PreparedFrame], device: torch.device | str = "cpu")
     """Stack prepared frames into tensors: rgb (B,3,H,W) in [0,1], depth (B,1,H,W), intrinsics (B,4)."""
     rgb = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float().div_(255.0)
     depth = torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None]
-    k = torch.tensor([[f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy] for f in frames],
-                     dtype=torch.float32)
+    k = torch.tensor(
+        [[f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy] for f in frames], dtype=torch.float32
+    )
     return {"rgb": rgb.to(device), "depth": depth.to(device), "intrinsics": k.to(device)}

@@ -12,7 +12,9 @@ import torch
 import torch.nn.functional as F
 
 
-def farthest_point_sample(points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None) -> torch.Tensor:
+def farthest_point_sample(
+    points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None
+) -> torch.Tensor:
     """Pick ``k`` mutually far points per batch element.
 
     Args:
@@ -30,8 +32,11 @@ def farthest_point_sample(points: torch.Tensor, valid: torch.Tensor, k: int, sco
     if n == 0:
         return idx
     big = torch.finfo(points.dtype).max
-    dist = torch.where(valid, torch.full((b, n), big, device=points.device, dtype=points.dtype),
-                       torch.full((b, n), -1.0, device=points.device, dtype=points.dtype))
+    dist = torch.where(
+        valid,
+        torch.full((b, n), big, device=points.device, dtype=points.dtype),
+        torch.full((b, n), -1.0, device=points.device, dtype=points.dtype),
+    )
     if scores is not None:
         first = torch.where(valid, scores, torch.full_like(scores, -big)).argmax(dim=1)
     else:

@@ -99,9 +99,7 @@ class CameraIntrinsics:
 
         Pixel centres map as u' + 0.5 = sx · (u + 0.5), so cx' = sx · (cx + 0.5) − 0.5.
         """
-        return CameraIntrinsics(
-            self.fx * sx, self.fy * sy, sx * (self.cx + 0.5) - 0.5, sy * (self.cy + 0.5) - 0.5
-        )
+        return CameraIntrinsics(self.fx * sx, self.fy * sy, sx * (self.cx + 0.5) - 0.5, sy * (self.cy + 0.5) - 0.5)
 
     def as_matrix(self) -> np.ndarray:
         """The 3×3 camera matrix K."""
@@ -252,4 +250,3 @@ class DetectionResult:
     warnings: list[str] = field(default_factory=list)
     grasps_base: Grasps | None = None
     heatmap: np.ndarray | None = field(default=None, repr=False)
-
