@@ -1,0 +1,90 @@
+"""Decode E3GNet's raw outputs into candidate 6-DoF grasps in the camera frame.
+
+Per region centre (u, v, z, θ) the regional head scores every (γ, β) anchor; the ``anchors_per_region``
+best anchors (|γ| ≤ ``gamma_limit_deg``) become grasps:
+
+    θ' = θ + dθ,  R = R0(θ') · Rz(γ) · Ry(β),  t = backproject(u, v, z) + (dx, dy, dz),  width = σ(w) · stroke
+
+Score = sqrt(σ(rotation logit) · location-heatmap probability): the geometric mean keeps the score in
+[0, 1] and lets both the "where" (global heatmap) and the "how" (rotation heatmap) rank a grasp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from e3grasp_client.grasps import Grasps
+
+from model.config import E3GNetConfig
+from model.geometry import anchor_angles, angles_to_rotation
+
+
+def anchor_grid(config: E3GNetConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(A,) γ and β of every rotation anchor, flat index iγ · Nβ + iβ."""
+    gammas = anchor_angles(config.region.num_gamma)
+    betas = anchor_angles(config.region.num_beta)
+    g, b = np.meshgrid(gammas, betas, indexing="ij")
+    return g.reshape(-1), b.reshape(-1)
+
+
+def decode_grasps(
+    outputs: dict[str, torch.Tensor],
+    intrinsics: torch.Tensor,
+    config: E3GNetConfig,
+    anchors_per_region: int = 3,
+    frame_id: str = "camera",
+) -> list[Grasps]:
+    """Turn a batch of network outputs (see :meth:`model.e3gnet.E3GNet.forward`) into grasps.
+
+    Args:
+        outputs: dict with ``center_uv`` (B,K,2), ``center_z``, ``center_theta``, ``center_heat``,
+            ``center_valid`` (B,K), ``rotation`` (B,K,A), ``refine`` (B,K,A,5).
+        intrinsics: (B, 4) fx, fy, cx, cy at network resolution.
+        config: the model config (anchor layout, stroke, offsets).
+        anchors_per_region: M best anchors kept per region.
+
+    Returns:
+        One :class:`Grasps` per frame (unsorted, unfiltered), in the camera frame.
+    """
+    rcfg = config.region
+    gammas, betas = anchor_grid(config)
+    gamma_mask = torch.from_numpy(np.abs(gammas) <= math.radians(rcfg.gamma_limit_deg) + 1e-9)
+    prob = torch.sigmoid(outputs["rotation"].float())
+    prob = torch.where(gamma_mask.to(prob.device), prob, torch.zeros_like(prob))
+    m = min(anchors_per_region, prob.shape[-1])
+    top_prob, top_idx = prob.topk(m, dim=-1)  # (B, K, M)
+    refine = outputs["refine"].float().gather(2, top_idx[..., None].expand(-1, -1, -1, 5))  # (B, K, M, 5)
+    theta_step = math.pi / config.head.num_theta_bins
+    width = torch.sigmoid(refine[..., 0]) * config.gripper.max_width
+    dtheta = torch.tanh(refine[..., 1]) * (theta_step / 2)
+    offset = torch.tanh(refine[..., 2:5]) * rcfg.max_offset
+    uv, z = outputs["center_uv"].float(), outputs["center_z"].float()
+    fx, fy, cx, cy = (intrinsics[:, i].view(-1, 1) for i in range(4))
+    centre = torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], dim=-1)  # (B, K, 3)
+    position = centre[:, :, None, :] + offset
+    theta = outputs["center_theta"].float()[..., None] + dtheta
+    heat = outputs["center_heat"].float()[..., None].clamp(0, 1)
+    score = torch.sqrt(top_prob * heat)
+    valid = outputs["center_valid"][..., None].expand_as(score)
+    results = []
+    g_all, b_all = torch.from_numpy(gammas), torch.from_numpy(betas)
+    for i in range(score.shape[0]):
+        keep = valid[i].reshape(-1).cpu()
+        idx = top_idx[i].reshape(-1).cpu()[keep]
+        rot = angles_to_rotation(
+            theta[i].reshape(-1).cpu()[keep].double().numpy(), g_all[idx].numpy(), b_all[idx].numpy()
+        )
+        results.append(
+            Grasps(
+                scores=score[i].reshape(-1).cpu()[keep].double().numpy(),
+                widths=width[i].reshape(-1).cpu()[keep].double().numpy(),
+                translations=position[i].reshape(-1, 3).cpu()[keep].double().numpy(),
+                rotations=rot,
+                heights=config.gripper.finger_height,
+                depths=config.gripper.grasp_depth,
+                frame_id=frame_id,
+            )
+        )
+    return results

@@ -1,0 +1,136 @@
+"""CPU post-processing of candidate grasps: masks, width range, collision/empty check, NMS, top-k.
+
+Defaults follow HGGD / GraspNet practice (NMS 3 cm / 30°, flip-aware; box-gripper collision against the
+observed cloud with a 5 cm approach corridor; width clipped to the gripper's stroke). Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from e3grasp_client.grasps import Grasps
+
+from model.geometry import depth_to_points, project_points, rotation_angle_between
+from model.gripper import GripperGeometry, grasp_collisions
+from model.types import CameraIntrinsics, DetectOptions, InputError
+
+# Observed clouds are voxelised at this size before the collision check: 5 mm keeps thin objects and
+# makes the empty check independent of the camera's resolution.
+COLLISION_VOXEL = 0.005
+# A few stray points (flying pixels at depth edges) must not veto a grasp on a real sensor cloud.
+COLLISION_TOLERANCE = 2
+EMPTY_THRESHOLD = 3
+# Predicted widths may overshoot the stroke slightly and still be graspable after clipping.
+WIDTH_SLACK = 0.01
+
+
+def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
+    """Greedy grasp NMS: keep the best, drop neighbours closer than both thresholds.
+
+    Rotation distance is flip-aware (R and R·diag(1, −1, −1) are the same two-finger grasp).
+
+    Args:
+        grasps: candidates, any order.
+        distance: translation threshold (m).
+        angle_deg: rotation threshold (degrees).
+
+    Returns:
+        Indices of kept grasps, best first.
+    """
+    n = len(grasps)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-grasps.scores, kind="stable")
+    t = grasps.translations[order]
+    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
+    similar = rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
+    suppress = close & similar
+    keep = np.ones(n, dtype=bool)
+    for i in range(n):
+        if keep[i]:
+            later = suppress[i].copy()
+            later[: i + 1] = False
+            keep &= ~later
+    return order[keep]
+
+
+def observed_cloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 1) -> np.ndarray:
+    """(P, 3) valid points of a metric depth image, taking every ``stride``-th pixel in u and v."""
+    k = intrinsics
+    if stride > 1:
+        depth_m = depth_m[::stride, ::stride]
+        # Pixel (i, j) of the subsampled image is pixel (stride·i, stride·j) of the original.
+        k = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride)
+    points = depth_to_points(depth_m, k.fx, k.fy, k.cx, k.cy)
+    return points[depth_m > 0]
+
+
+def _pixel_mask_keep(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    h, w = mask.shape
+    u = np.round(uv[:, 0]).astype(np.int64)
+    v = np.round(uv[:, 1]).astype(np.int64)
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    keep = np.zeros(len(uv), dtype=bool)
+    keep[inside] = mask[v[inside], u[inside]]
+    return keep
+
+
+def postprocess(
+    candidates: Grasps,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    source_intrinsics: CameraIntrinsics,
+    options: DetectOptions,
+    gripper: GripperGeometry = GripperGeometry(),
+) -> Grasps:
+    """Filter and rank one frame's candidates.
+
+    Args:
+        candidates: decoded grasps in the camera frame.
+        depth_m: (h, w) metric depth at network resolution (the observed cloud for collisions).
+        intrinsics: intrinsics at network resolution.
+        source_intrinsics: intrinsics of the caller's image (masks and ROI are in its pixels).
+        options: request options.
+
+    Returns:
+        Surviving grasps sorted by descending score, at most ``options.max_grasps``.
+    """
+    g = candidates
+    finite = np.isfinite(g.translations).all(1) & np.isfinite(g.scores) & (g.translations[:, 2] > 0)
+    g = g[finite]
+    g = g[g.widths <= options.max_width + WIDTH_SLACK]
+    g.widths = np.clip(g.widths, options.min_width, options.max_width)
+    if options.min_score > 0:
+        g = g[g.scores >= options.min_score]
+    if len(g) and (options.roi is not None or options.workspace_mask is not None or options.object_mask is not None):
+        k = source_intrinsics
+        uv = project_points(g.translations, k.fx, k.fy, k.cx, k.cy)
+        keep = np.ones(len(g), dtype=bool)
+        if options.roi is not None:
+            u0, v0, u1, v1 = options.roi
+            keep &= (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
+        for mask in (options.workspace_mask, options.object_mask):
+            if mask is not None:
+                keep &= _pixel_mask_keep(uv, mask)
+        g = g[keep]
+    if len(g) and options.collision_check:
+        # Every 2nd pixel is finer than the 5 mm voxels at working distances and 4x cheaper.
+        cloud = observed_cloud(depth_m, intrinsics, stride=2)
+        result = grasp_collisions(
+            cloud,
+            g,
+            gripper,
+            empty_threshold=EMPTY_THRESHOLD,
+            voxel_size=COLLISION_VOXEL,
+            collision_tolerance=COLLISION_TOLERANCE,
+        )
+        g = g[result.valid]
+    g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
+    return g[: options.max_grasps]
+
+
+def check_source_mask_shapes(options: DetectOptions, source_size: tuple[int, int]) -> None:
+    """Masks must match the caller's image size; raises ``InputError`` naming the mask."""
+    for name in ("workspace_mask", "object_mask"):
+        mask = getattr(options, name)
+        if mask is not None and mask.shape != source_size:
+            raise InputError(f"options.{name}", f"shape {mask.shape} != image shape {source_size}")
