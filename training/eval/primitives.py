@@ -14,9 +14,7 @@ __all__ = ["box_surface", "cylinder_surface", "table_block"]
 def _grid(extent_a: float, extent_b: float, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     na = max(int(round(extent_a / spacing)), 1) + 1
     nb = max(int(round(extent_b / spacing)), 1) + 1
-    a, b = np.meshgrid(
-        np.linspace(-extent_a / 2, extent_a / 2, na), np.linspace(-extent_b / 2, extent_b / 2, nb)
-    )
+    a, b = np.meshgrid(np.linspace(-extent_a / 2, extent_a / 2, na), np.linspace(-extent_b / 2, extent_b / 2, nb))
     return a.reshape(-1), b.reshape(-1)
 
 
