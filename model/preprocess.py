@@ -90,14 +90,24 @@ def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
     """Validate and resize one frame to the network input size (intrinsics scaled with it)."""
     rgb, depth, intrinsics, depth_scale = validate_frame(frame)
     h, w = depth.shape
-    depth_m = depth.astype(np.float32) * np.float32(depth_scale)
+    sx, sy = config.width / w, config.height / h
+    if (w, h) != (config.width, config.height):
+        interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
+        rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
+        # Nearest keeps invalid zeros from being averaged into fake surfaces; resizing the raw depth
+        # first makes every later pass run on network-size arrays.
+        raw = depth if depth.dtype != np.uint32 else depth.astype(np.float64)
+        depth_n = cv2.resize(raw, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
+    else:
+        rgb_n, depth_n = rgb, depth
+    depth_m = depth_n.astype(np.float32) * np.float32(depth_scale)
     depth_m[~np.isfinite(depth_m)] = 0.0
+    nonzero = depth_m > 0
     valid = (depth_m >= config.min_depth) & (depth_m <= config.max_depth)
     warnings: list[str] = []
     if not valid.any():
-        raw_valid = depth_m > 0
-        if raw_valid.any():
-            med = float(np.median(depth_m[raw_valid]))
+        if nonzero.any():
+            med = float(np.median(depth_m[nonzero]))
             raise InputError(
                 "depth",
                 f"no pixels within [{config.min_depth}, {config.max_depth}] m (median {med:.4g} m): check depth_scale",
@@ -107,20 +117,12 @@ def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
     fraction = float(valid.mean())
     if fraction < 0.05:
         warnings.append(f"only {fraction:.1%} of depth pixels are valid")
-    raw = depth.astype(np.float64)[np.isfinite(depth.astype(np.float64)) & (depth > 0)]
-    if raw.size and (raw.size - valid.sum()) > 0.5 * raw.size:
+    n_nonzero = int(nonzero.sum())
+    if n_nonzero and (n_nonzero - int(valid.sum())) > 0.5 * n_nonzero:
         warnings.append("over half of the non-zero depth pixels are outside the working range: check depth_scale")
-    sx, sy = config.width / w, config.height / h
-    if (w, h) != (config.width, config.height):
-        interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
-        rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
-        # Nearest keeps invalid zeros from being averaged into fake surfaces.
-        depth_n = cv2.resize(depth_m, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
-    else:
-        rgb_n, depth_n = rgb, depth_m
     return PreparedFrame(
         rgb=np.ascontiguousarray(rgb_n),
-        depth_m=np.ascontiguousarray(depth_n, dtype=np.float32),
+        depth_m=np.ascontiguousarray(depth_m, dtype=np.float32),
         intrinsics=intrinsics.scaled(sx, sy),
         source_intrinsics=intrinsics,
         source_size=(h, w),

@@ -1,0 +1,139 @@
+"""``e3grasp detect``: grasps for one RGB-D frame from files, written as JSON.
+
+Example:
+    e3grasp detect --rgb color.png --depth depth.png --intrinsics K.json --depth-scale 0.001 \\
+        --top-k 10 --output grasps.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
+from model.weights import WeightsError
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """Read a PNG/JPEG colour image as (H, W, 3) uint8 RGB."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise InputError("rgb", f"cannot read image file {path}")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """Read a 16-bit PNG or a ``.npy`` depth image (no pickle) as (H, W)."""
+    if path.suffix == ".npy":
+        try:
+            return np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError("depth", f"cannot read {path}: {exc}") from None
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None:
+        raise InputError("depth", f"cannot read image file {path}")
+    return depth
+
+
+def read_intrinsics(path: Path) -> dict[str, Any]:
+    """Read intrinsics JSON: fx, fy, cx, cy (or K), optionally depth_scale."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError("intrinsics", f"cannot read {path}: {exc}") from None
+    if not isinstance(data, dict):
+        raise InputError("intrinsics", f"{path} must hold a JSON object")
+    return data
+
+
+def result_to_json(result: DetectionResult) -> dict[str, Any]:
+    """The JSON document ``detect`` writes (same field names as the REST API)."""
+    out: dict[str, Any] = {
+        "model_id": result.model_id,
+        "grasps": result.grasps.to_dicts(),
+        "options": result.options.summary(),
+        "timings_ms": result.timings_ms,
+        "warnings": result.warnings,
+    }
+    if result.grasps_base is not None:
+        out["grasps_base"] = result.grasps_base.to_dicts()
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="e3grasp detect", description="Detect 6-DoF grasps in one RGB-D frame.")
+    p.add_argument("--rgb", type=Path, required=True, help="colour image (PNG/JPEG)")
+    p.add_argument("--depth", type=Path, required=True, help="depth image (16-bit PNG or .npy)")
+    p.add_argument("--intrinsics", type=Path, required=True, help="JSON with fx, fy, cx, cy (or K) [, depth_scale]")
+    p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit (default: JSON or 0.001)")
+    p.add_argument("--weights", type=Path, default=None, help="weights file (default: bundled)")
+    p.add_argument("--random-init", action="store_true", help="use an untrained seeded model (testing)")
+    p.add_argument("--variant", default="s0", help="encoder variant with --random-init")
+    p.add_argument("--input-size", default=None, help="network input WxH (default: the model's)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--top-k", type=int, default=20)
+    p.add_argument("--min-score", type=float, default=0.0)
+    p.add_argument("--max-width", type=float, default=0.10)
+    p.add_argument("--no-collision-check", action="store_true")
+    p.add_argument("--extrinsics", type=Path, default=None, help="JSON 4x4 camera-to-base matrix")
+    p.add_argument("--output", type=Path, default=None, help="write JSON here (default: stdout)")
+    p.add_argument("--overlay", type=Path, default=None, help="also write a PNG with the grasps drawn")
+    return p
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--input-size must look like 640x360, got {text!r}") from None
+    return w, h
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from model.detector import GraspDetector
+
+    try:
+        size = parse_size(args.input_size)
+        if args.random_init:
+            detector = GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
+        else:
+            detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+        intrinsics = read_intrinsics(args.intrinsics)
+        depth_scale = args.depth_scale if args.depth_scale is not None else float(intrinsics.get("depth_scale", 0.001))
+        extrinsics = None
+        if args.extrinsics is not None:
+            extrinsics = np.asarray(json.loads(args.extrinsics.read_text()), dtype=np.float64)
+        options = DetectOptions(
+            max_grasps=args.top_k,
+            min_score=args.min_score,
+            max_width=args.max_width,
+            collision_check=not args.no_collision_check,
+            extrinsics=extrinsics,
+            return_heatmap=args.overlay is not None,
+        )
+        rgb = read_rgb(args.rgb)
+        result = detector.detect(rgb, read_depth(args.depth), intrinsics, depth_scale, options)
+    except (InputError, WeightsError) as exc:
+        print(f"e3grasp detect: error: {exc}", file=sys.stderr)
+        return 2
+    document = json.dumps(result_to_json(result), indent=2)
+    if args.output:
+        args.output.write_text(document + "\n")
+        print(f"{len(result.grasps)} grasps ({result.model_id}) -> {args.output}", file=sys.stderr)
+    else:
+        print(document)
+    if args.overlay is not None:
+        from model.overlay import draw_grasps
+
+        image = draw_grasps(rgb, result.grasps, CameraIntrinsics.from_any(intrinsics), heatmap=result.heatmap)
+        cv2.imwrite(str(args.overlay), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return 0
