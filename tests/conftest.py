@@ -1,0 +1,38 @@
+"""Shared fixtures: paths to the real sample frames in ../shared (never copied into the repo)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_DATA = REPO.parent / "shared" / "data" / "real"
+
+
+def real_frame_dirs() -> list[Path]:
+    """The real sample frames listed in ../shared/data/real/manifest.json (empty if absent)."""
+    manifest = REAL_DATA / "manifest.json"
+    if not manifest.is_file():
+        return []
+    samples = json.loads(manifest.read_text())["samples"]
+    return [REAL_DATA / s["id"] for s in samples if not s.get("restricted", False)]
+
+
+def load_real_frame(folder: Path) -> tuple[np.ndarray, np.ndarray, dict, float]:
+    """(rgb uint8 RGB, depth uint16, intrinsics dict, depth_scale) of one real sample."""
+    k = json.loads((folder / "intrinsics.json").read_text())
+    rgb = cv2.cvtColor(cv2.imread(str(folder / k.get("color_file", "color.png"))), cv2.COLOR_BGR2RGB)
+    depth = cv2.imread(str(folder / k.get("depth_file", "depth.png")), cv2.IMREAD_UNCHANGED)
+    return rgb, depth, k, float(k["depth_scale"])
+
+
+@pytest.fixture(scope="session")
+def real_frames() -> list[Path]:
+    dirs = real_frame_dirs()
+    if not dirs:
+        pytest.fail(f"real sample frames not found at {REAL_DATA}")
+    return dirs
