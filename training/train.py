@@ -1,0 +1,435 @@
+"""``e3grasp train``: the E3GNet trainer (CPU, CUDA, and torchrun DDP on gloo or NCCL).
+
+One step: a batch of views → ``build_input`` → ``forward_dense`` → ``forward_regions`` on K regions per
+view sampled around the ground truth (``training/targets.py``) → losses (``training/losses.py``) →
+AdamW with warm-up + cosine decay. Targets are built in the DataLoader workers; every per-view random
+choice comes from ``numpy.random.default_rng((seed, epoch, index))``, so a run is deterministic for a
+seed, whatever the number of workers, and a resumed run picks up exactly where it stopped.
+
+Checkpoints never pickle: ``RUN/checkpoint.safetensors`` holds the model and AdamW tensors,
+``RUN/state.json`` the step counters, schedule and arguments; both are replaced atomically. Metrics go
+to ``RUN/metrics.jsonl`` (one JSON object per logged step).
+
+Example:
+    e3grasp train --data data/synth --out runs/s0 --variant s0 --size 320x180 --batch 8 --max-minutes 60
+    torchrun --nproc-per-node 2 -m training.train --data toy:64 --out runs/ddp --variant tiny --steps 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from e3grasp_client.grasps import Grasps
+from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
+from model.config import E3GNetConfig
+from model.e3gnet import E3GNet
+from model.preprocess import build_input, prepare_frame
+from model.types import FrameRequest
+from training.augment import AugmentConfig, augment_frame
+from training.losses import LossWeights, dense_losses, region_losses, total_loss
+from training.targets import TargetConfig, build_targets
+
+CHECKPOINT = "checkpoint.safetensors"
+STATE = "state.json"
+METRICS = "metrics.jsonl"
+
+
+# ---------------------------------------------------------------------------------------------- data
+class ViewSource(Protocol):
+    """Where training views come from (the synthetic/GraspNet layout, or the toy generator)."""
+
+    def views(self) -> list[tuple[int, int]]:
+        """Currently available (scene, view) ids; re-read every epoch so a growing dataset is used."""
+        ...
+
+    def load(self, view: tuple[int, int]) -> tuple[FrameRequest, Grasps]:
+        """One frame and its ground-truth grasps in the camera frame."""
+        ...
+
+
+class GraspNetSource:
+    """Training views of a GraspNet-1Billion-layout directory via ``training.dataset.GraspNetLayout``."""
+
+    def __init__(self, root: str | Path, split: str = "train", max_per_object: int | None = 300) -> None:
+        from training.dataset import GraspNetLayout  # the reader is optional for toy runs
+
+        self.layout = GraspNetLayout(root)
+        self.split, self.max_per_object = split, max_per_object
+
+    def views(self) -> list[tuple[int, int]]:
+        return [(s, v) for s in self.layout.scene_ids(self.split) for v in self.layout.view_ids(s)]
+
+    def load(self, view: tuple[int, int]) -> tuple[FrameRequest, Grasps]:
+        sample = self.layout.load_view(*view)
+        grasps = self.layout.load_grasps(*view, max_per_object=self.max_per_object)
+        frame = FrameRequest(
+            rgb=sample.rgb, depth=sample.depth, intrinsics=sample.intrinsics, depth_scale=sample.depth_scale
+        )
+        return frame, grasps
+
+
+def open_source(spec: str, config: E3GNetConfig, seed: int) -> ViewSource:
+    """``toy:N`` → N procedural views at the network size; anything else is a dataset directory."""
+    if spec.startswith("toy:"):
+        from training.toy_data import ToySource
+
+        return ToySource(int(spec[4:]), config.input.width, config.input.height, seed=seed)
+    if not Path(spec).is_dir():
+        raise ValueError(f"--data: no such directory {spec!r} (or use toy:N)")
+    return GraspNetSource(spec)
+
+
+class TrainViews(Dataset):
+    """One epoch's views → network-size tensors + targets (augmented, deterministic per index)."""
+
+    def __init__(
+        self,
+        source: ViewSource,
+        views: list[tuple[int, int]],
+        config: E3GNetConfig,
+        seed: int,
+        epoch: int,
+        augment: AugmentConfig,
+        targets: TargetConfig,
+        offset: int = 0,
+    ) -> None:
+        self.source, self.views, self.config = source, views, config
+        self.seed, self.epoch, self.augment, self.targets = seed, epoch, augment, targets
+        self.offset = offset  # position of views[0] in the epoch, so a resumed epoch draws the same noise
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng((self.seed, self.epoch, self.offset + index))
+        frame, grasps = self.source.load(self.views[index])
+        prepared = prepare_frame(frame, self.config.input)
+        rgb, depth = augment_frame(prepared.rgb, prepared.depth_m, self.augment, rng)
+        k = prepared.intrinsics
+        item = build_targets(grasps, depth, k, self.config, rng, self.targets)
+        item["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
+        item["depth"] = depth[None]
+        item["intrinsics"] = np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32)
+        return {name: torch.from_numpy(np.ascontiguousarray(a)) for name, a in item.items()}
+
+
+# ---------------------------------------------------------------------------------------------- model step
+class TrainStep(nn.Module):
+    """The whole training forward (dense + regions + losses) as one module, so DDP can wrap it."""
+
+    def __init__(self, net: E3GNet, weights: LossWeights) -> None:
+        super().__init__()
+        self.net, self.weights = net, weights
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        cfg = self.net.config
+        x = build_input(batch["rgb"], batch["depth"], batch["intrinsics"], cfg.input)
+        dense = self.net.forward_dense(x)
+        regional = self.net.forward_regions(
+            dense["features"],
+            batch["depth"],
+            batch["region_uv"],
+            batch["region_z"],
+            batch["region_theta"],
+            batch["intrinsics"][:, 0],
+            scale=batch["region_scale"],
+        )
+        terms = {**dense_losses(dense, batch, cfg), **region_losses(regional, batch, cfg)}
+        return total_loss(terms, self.weights), terms
+
+
+def build_optimizer(net: nn.Module, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """AdamW; no weight decay on BatchNorm parameters and biases (the usual practice)."""
+    decay, no_decay = [], []
+    for _, p in sorted(net.named_parameters()):
+        (no_decay if p.ndim <= 1 else decay).append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr, betas=(0.9, 0.999))
+
+
+def lr_at(step: int, total: int, base_lr: float, warmup: int) -> float:
+    """Linear warm-up, then cosine decay to 2 % of the base rate at ``total``."""
+    if step < warmup:
+        return base_lr * (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return base_lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+# ---------------------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(run: Path, net: E3GNet, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    """Model + AdamW tensors to safetensors, counters to JSON; each written to a temp file then renamed."""
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+    for pid, pstate in opt.state_dict()["state"].items():
+        for key, value in pstate.items():
+            tensors[f"optim.{pid}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+    tmp = run / (CHECKPOINT + ".tmp")
+    save_file(tensors, str(tmp))
+    os.replace(tmp, run / CHECKPOINT)
+    tmp_state = run / (STATE + ".tmp")
+    tmp_state.write_text(json.dumps(state, indent=2) + "\n")
+    os.replace(tmp_state, run / STATE)
+
+
+def load_checkpoint(run: Path, net: E3GNet, opt: torch.optim.Optimizer | None = None) -> dict[str, Any]:
+    """Restore model (and optimizer) tensors from ``run``; returns the saved state dict."""
+    state = json.loads((run / STATE).read_text())
+    tensors = load_file(str(run / CHECKPOINT))
+    net.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
+    if opt is not None:
+        saved = opt.state_dict()
+        per_param: dict[int, dict[str, torch.Tensor]] = {}
+        for name, value in tensors.items():
+            if name.startswith("optim."):
+                _, pid, key = name.split(".", 2)
+                per_param.setdefault(int(pid), {})[key] = value
+        saved["state"] = per_param
+        opt.load_state_dict(saved)
+    return state
+
+
+# ---------------------------------------------------------------------------------------------- loop
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="e3grasp train", description="Train E3GNet.")
+    p.add_argument("--data", required=True, help="dataset directory (GraspNet layout) or toy:N")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, metrics)")
+    p.add_argument("--variant", default="s0", choices=["s0", "s1", "tiny"])
+    p.add_argument("--size", default="320x180", help="network input WxH")
+    p.add_argument("--epochs", type=int, default=10, help="sets the schedule length unless --steps is given")
+    p.add_argument("--steps", type=int, default=None, help="total optimiser steps (schedule length)")
+    p.add_argument("--batch", type=int, default=8, help="views per step per process")
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--weight-decay", type=float, default=1e-2)
+    p.add_argument("--warmup", type=int, default=100, help="warm-up steps")
+    p.add_argument("--clip", type=float, default=5.0, help="gradient-norm clip")
+    p.add_argument("--workers", type=int, default=1, help="DataLoader worker processes")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", action="store_true", help="continue from RUN's checkpoint")
+    p.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
+    p.add_argument("--ckpt-minutes", type=float, default=5.0, help="checkpoint period")
+    p.add_argument("--ckpt-steps", type=int, default=None, help="also checkpoint every N steps")
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default: cuda when available")
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA)")
+    p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar")
+    args = p.parse_args(argv)
+    try:
+        w, h = (int(s) for s in args.size.lower().split("x"))
+    except ValueError:
+        p.error(f"--size must be WxH, e.g. 320x180; got {args.size!r}")
+    if w % 32 or h % 4 or w < 64 or h < 64:
+        p.error(f"--size: width must be a multiple of 32 and height of 4, both >= 64; got {args.size!r}")
+    args.width, args.height = w, h
+    for name in ("epochs", "batch", "warmup", "log_every"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.steps is not None and args.steps < 1:
+        p.error("--steps must be >= 1")
+    return args
+
+
+def _dist_info() -> tuple[int, int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def _epoch_batches(
+    source: ViewSource, epoch: int, seed: int, rank: int, world: int, batch: int
+) -> tuple[list[tuple[int, int]], int]:
+    """This rank's shuffled views for ``epoch`` and the number of full batches (equal on every rank)."""
+    views = source.views()
+    if world > 1:  # every rank must shard the same list, even while the dataset grows
+        shared = [views]
+        dist.broadcast_object_list(shared, src=0)
+        views = shared[0]
+    order = np.random.default_rng((seed, epoch, 7919)).permutation(len(views))
+    per_rank = len(views) // world
+    mine = [views[i] for i in order[rank * per_rank : (rank + 1) * per_rank]]
+    return mine, per_rank // batch
+
+
+def _batches(loader: DataLoader, device: torch.device) -> Iterator[dict[str, torch.Tensor]]:
+    for b in loader:
+        yield {k: v.to(device, non_blocking=True) for k, v in b.items()}
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) training; returns the final state dict."""
+    rank, world, local_rank = _dist_info()
+    use_cuda = (args.device or ("cuda" if torch.cuda.is_available() else "cpu")) == "cuda"
+    if use_cuda and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device available")
+    device = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if use_cuda else "gloo")
+    if use_cuda:
+        torch.cuda.set_device(device)
+        torch.backends.cudnn.benchmark = True
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)
+    run = Path(args.out)
+    run.mkdir(parents=True, exist_ok=True)
+
+    config = E3GNetConfig().with_variant(args.variant).with_input_size(args.width, args.height)
+    torch.manual_seed(args.seed)
+    net = E3GNet(config).to(device)
+    opt = build_optimizer(net, args.lr, args.weight_decay)
+    source = open_source(args.data, config, args.seed)
+    state: dict[str, Any] = {"step": 0, "epoch": 0, "batch_in_epoch": 0, "images_seen": 0, "train_seconds": 0.0}
+    if args.resume and (run / STATE).exists():
+        state = load_checkpoint(run, net, opt)
+        if state["config"] != config.to_dict():
+            raise SystemExit(f"--resume: {run} was trained with another config (variant/size); use a new --out")
+    total_steps = state.get("total_steps") or args.steps
+    if total_steps is None:
+        total_steps = max(1, args.epochs * (len(source.views()) // (world * args.batch)))
+    state.update(
+        total_steps=int(total_steps),
+        config=config.to_dict(),
+        args={k: v for k, v in vars(args).items() if k not in ("resume",)},
+        world_size=world,
+        device=torch.cuda.get_device_name(device) if use_cuda else f"cpu ({os.cpu_count()} cores)",
+    )
+    model: nn.Module = TrainStep(net, LossWeights()).to(device)
+    if world > 1:
+        model = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if use_cuda else None)
+    model.train()
+    augment = AugmentConfig(enabled=not args.no_augment)
+    show_bar = rank == 0 and (args.progress if args.progress is not None else sys.stderr.isatty())
+    bar = None
+    if show_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=state["total_steps"], initial=state["step"], desc="train", dynamic_ncols=True)
+    started = time.monotonic()
+    base_seconds = float(state["train_seconds"])
+    last_ckpt = started
+    sums: dict[str, float] = {}
+    n_sum = 0
+    stop = False
+    metrics = open(run / METRICS, "a") if rank == 0 else None  # closed in finally
+    try:
+        while not stop and state["step"] < state["total_steps"]:
+            epoch = state["epoch"]
+            views, n_batches = _epoch_batches(source, epoch, args.seed, rank, world, args.batch)
+            if n_batches == 0:
+                raise SystemExit(f"--data: {len(views)} views per process is fewer than --batch {args.batch}")
+            skip = state["batch_in_epoch"] * args.batch
+            dataset = TrainViews(
+                source,
+                views[skip : n_batches * args.batch],
+                config,
+                args.seed,
+                epoch,
+                augment,
+                TargetConfig(),
+                offset=skip,
+            )
+            loader = DataLoader(
+                dataset,
+                batch_size=args.batch,
+                shuffle=False,
+                drop_last=True,
+                num_workers=args.workers,
+                pin_memory=use_cuda,
+                persistent_workers=False,
+                prefetch_factor=4 if args.workers else None,
+            )
+            for batch in _batches(loader, device):
+                lr = lr_at(state["step"], state["total_steps"], args.lr, args.warmup)
+                for group in opt.param_groups:
+                    group["lr"] = lr
+                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
+                    loss, terms = model(batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), args.clip))
+                opt.step()
+                state["step"] += 1
+                state["batch_in_epoch"] += 1
+                state["images_seen"] += args.batch * world
+                for name, value in {"loss": loss, **terms}.items():
+                    sums[name] = sums.get(name, 0.0) + float(value.detach())
+                n_sum += 1
+                elapsed = base_seconds + time.monotonic() - started
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix({k[:6]: f"{v / n_sum:.3f}" for k, v in sums.items()}, refresh=False)
+                if state["step"] % args.log_every == 0 or state["step"] == state["total_steps"]:
+                    if metrics is not None:
+                        row = {
+                            "step": state["step"],
+                            "epoch": epoch,
+                            "lr": lr,
+                            "images_seen": state["images_seen"],
+                            "seconds": round(elapsed, 1),
+                            "grad_norm": round(grad_norm, 4),
+                            "num_views": len(views) * world,
+                            **{k: round(v / n_sum, 5) for k, v in sums.items()},
+                        }
+                        metrics.write(json.dumps(row) + "\n")
+                        metrics.flush()
+                    sums, n_sum = {}, 0
+                out_of_time = args.max_minutes is not None and (time.monotonic() - started) > args.max_minutes * 60
+                if world > 1:  # all ranks must stop at the same step
+                    flag = torch.tensor([float(out_of_time)], device=device)
+                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                    out_of_time = bool(flag.item())
+                done = state["step"] >= state["total_steps"]
+                periodic = (time.monotonic() - last_ckpt) > args.ckpt_minutes * 60 or (
+                    args.ckpt_steps is not None and state["step"] % args.ckpt_steps == 0
+                )
+                if world > 1:
+                    flag = torch.tensor([float(periodic)], device=device)
+                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                    periodic = bool(flag.item())
+                if periodic or done or out_of_time:
+                    state["train_seconds"] = round(elapsed, 1)
+                    if rank == 0:
+                        save_checkpoint(run, net, opt, state)
+                    last_ckpt = time.monotonic()
+                if done or out_of_time:
+                    stop = True
+                    break
+            else:
+                state["epoch"] += 1
+                state["batch_in_epoch"] = 0
+    finally:
+        if bar is not None:
+            bar.close()
+        if metrics is not None:
+            metrics.close()
+        if world > 1 and dist.is_initialized():
+            dist.barrier()
+            dist.destroy_process_group()
+    return state
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI entry point (``e3grasp train``; also ``python -m training.train`` under torchrun)."""
+    args = parse_args(list(sys.argv[1:] if argv is None else argv))
+    state = train(args)
+    if int(os.environ.get("RANK", "0")) == 0:
+        summary = {k: state[k] for k in ("step", "total_steps", "epoch", "images_seen", "train_seconds")}
+        print(json.dumps({"run": str(args.out), **summary}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
