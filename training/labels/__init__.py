@@ -1,0 +1,1 @@
+"""Grasp labels: per-object antipodal grasps (cached once) and per-scene collision labels."""
