@@ -1,0 +1,342 @@
+"""Draw grasps on an RGB image: gripper outlines coloured by score, rank labels, optional heatmap.
+
+The one drawing implementation of the project: ``model.overlay``, the REST overlay route, the demo page
+and both CLIs call it. It depends on numpy only (cv2 is used for PNG encoding when it is installed,
+else the standard library's zlib), so a robot controller can render overlays without torch or OpenCV.
+
+Geometry follows the GraspNet box gripper (DESIGN.md §3): in the gripper frame x = approach,
+y = closing, z = height; the two fingers run from the palm, ``PALM_BACK`` = 2 cm behind the grasp point
+``t``, to the fingertips ``depth`` past ``t`` along x, at ±width/2 along y. The stem drawn behind the
+palm shows the approach direction (the gripper comes from there). Everything is projected with the
+pinhole model u = fx·x/z + cx, v = fy·y/z + cy (OpenCV camera frame, pixel centres at integers).
+
+Example:
+    >>> import numpy as np
+    >>> from e3grasp_client.grasps import Grasps
+    >>> g = Grasps([0.9], [0.08], [[0.0, 0.0, 0.5]], [np.eye(3)[:, [2, 0, 1]]])  # approach = camera z
+    >>> draw_grasps(np.zeros((480, 640, 3), np.uint8), g, {"fx": 500, "fy": 500, "cx": 320, "cy": 240}).shape
+    (480, 640, 3)
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from e3grasp_client.grasps import Grasps
+
+__all__ = [
+    "PALM_BACK",
+    "STEM_LENGTH",
+    "SEGMENT_NAMES",
+    "colorize",
+    "draw_grasps",
+    "encode_png",
+    "gripper_segments",
+    "project_points",
+    "score_colors",
+]
+
+PALM_BACK = 0.02  # m: the palm sits this far behind the grasp point (GraspNet's box gripper)
+STEM_LENGTH = 0.04  # m: length of the approach stem drawn behind the palm
+SEGMENT_NAMES = ("finger_left", "finger_right", "palm", "stem")
+MIN_Z = 1e-3  # m: points closer to the camera plane than this cannot be projected
+
+# Colour maps as (position, RGB) control points, interpolated linearly.
+# Scores: red (poor) → yellow → green (good), the traffic-light reading robot engineers expect.
+SCORE_MAP = np.array([[0.0, 220, 40, 40], [0.5, 250, 220, 40], [1.0, 40, 200, 70]], dtype=np.float64)
+# Heatmap: a perceptually ordered dark-blue → magenta → orange → yellow ramp (inferno-like).
+HEAT_MAP = np.array(
+    [[0.0, 0, 0, 4], [0.25, 87, 16, 110], [0.5, 188, 55, 84], [0.75, 249, 142, 9], [1.0, 252, 255, 164]],
+    dtype=np.float64,
+)
+
+# 3×5 bitmap digits for rank labels (rows top to bottom, 3 bits per row, MSB = left column).
+_DIGITS = {
+    "0": (7, 5, 5, 5, 7),
+    "1": (2, 6, 2, 2, 7),
+    "2": (7, 1, 7, 4, 7),
+    "3": (7, 1, 7, 1, 7),
+    "4": (5, 5, 7, 1, 1),
+    "5": (7, 4, 7, 1, 7),
+    "6": (7, 4, 7, 5, 7),
+    "7": (7, 1, 2, 2, 2),
+    "8": (7, 5, 7, 5, 7),
+    "9": (7, 5, 7, 1, 7),
+}
+
+
+def _intrinsics(value: Any) -> tuple[float, float, float, float]:
+    """fx, fy, cx, cy from a mapping, an object with those attributes, or a 3×3 matrix K."""
+    if isinstance(value, Mapping):
+        if "K" in value and "fx" not in value:
+            return _intrinsics(value["K"])
+        try:
+            fx, fy, cx, cy = (float(value[k]) for k in ("fx", "fy", "cx", "cy"))
+        except KeyError as err:
+            raise ValueError(f"intrinsics.{err.args[0]}: required") from None
+    elif all(hasattr(value, k) for k in ("fx", "fy", "cx", "cy")):
+        fx, fy, cx, cy = (float(getattr(value, k)) for k in ("fx", "fy", "cx", "cy"))
+    else:
+        k = np.asarray(value, dtype=np.float64)
+        if k.shape != (3, 3):
+            raise ValueError(f"intrinsics: need fx, fy, cx, cy or a 3x3 matrix, got {type(value).__name__}")
+        fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
+        raise ValueError(f"intrinsics: fx, fy must be finite and > 0, got fx={fx}, fy={fy}")
+    return fx, fy, cx, cy
+
+
+def gripper_segments(grasps: Grasps, palm_back: float = PALM_BACK, stem_length: float = STEM_LENGTH) -> np.ndarray:
+    """3-D line segments of each gripper outline, in the grasps' frame.
+
+    Args:
+        grasps: N grasps.
+        palm_back: distance of the palm behind the grasp point (m).
+        stem_length: length of the approach stem behind the palm (m).
+
+    Returns:
+        (N, 4, 2, 3) segment end points, segments ordered as ``SEGMENT_NAMES``: left finger
+        (closing −y side, palm → fingertip), right finger (+y side), palm (−y → +y), stem (palm → back).
+    """
+    n = len(grasps)
+    # End points in gripper coordinates (x = approach, y = closing); z = 0, the fingers' mid-plane.
+    half = grasps.widths / 2.0
+    back = np.full(n, -palm_back)
+    tip = grasps.depths
+    zeros = np.zeros(n)
+    local = np.stack(
+        [
+            np.stack([np.stack([back, -half, zeros], -1), np.stack([tip, -half, zeros], -1)], 1),
+            np.stack([np.stack([back, half, zeros], -1), np.stack([tip, half, zeros], -1)], 1),
+            np.stack([np.stack([back, -half, zeros], -1), np.stack([back, half, zeros], -1)], 1),
+            np.stack([np.stack([back, zeros, zeros], -1), np.stack([back - stem_length, zeros, zeros], -1)], 1),
+        ],
+        axis=1,
+    )  # (N, 4, 2, 3)
+    return np.einsum("nij,nsej->nsei", grasps.rotations, local) + grasps.translations[:, None, None, :]
+
+
+def project_points(points: np.ndarray, intrinsics: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of camera-frame points.
+
+    Args:
+        points: (..., 3) points in the camera frame (m).
+        intrinsics: a mapping or object with fx, fy, cx, cy, or a 3×3 matrix K.
+
+    Returns:
+        (..., 2) pixel coordinates (u, v) and a (...) bool mask of points in front of the camera.
+    """
+    fx, fy, cx, cy = _intrinsics(intrinsics)
+    p = np.asarray(points, dtype=np.float64)
+    z = p[..., 2]
+    valid = z > MIN_Z
+    safe_z = np.where(valid, z, 1.0)
+    uv = np.stack([fx * p[..., 0] / safe_z + cx, fy * p[..., 1] / safe_z + cy], axis=-1)
+    return uv, valid
+
+
+def _ramp(values: np.ndarray, table: np.ndarray) -> np.ndarray:
+    x = np.clip(np.asarray(values, dtype=np.float64), 0.0, 1.0)
+    return np.stack([np.interp(x, table[:, 0], table[:, c]) for c in (1, 2, 3)], axis=-1)
+
+
+def score_colors(scores: np.ndarray, score_range: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+    """(N, 3) uint8 RGB colours: red for ``score_range[0]`` and below, green for ``score_range[1]`` and above."""
+    lo, hi = score_range
+    span = hi - lo if hi > lo else 1.0
+    return np.round(_ramp((np.asarray(scores) - lo) / span, SCORE_MAP)).astype(np.uint8)
+
+
+def colorize(heatmap: np.ndarray) -> np.ndarray:
+    """(H, W) values in [0, 1] → (H, W, 3) uint8 RGB with an inferno-like colour map."""
+    return np.round(_ramp(np.nan_to_num(heatmap, nan=0.0), HEAT_MAP)).astype(np.uint8)
+
+
+def _blend(image: np.ndarray, rows: slice, cols: slice, coverage: np.ndarray, color: np.ndarray) -> None:
+    patch = image[rows, cols].astype(np.float64)
+    alpha = coverage[..., None]
+    image[rows, cols] = np.round(patch * (1.0 - alpha) + color * alpha).astype(np.uint8)
+
+
+def _draw_segment(image: np.ndarray, p0: np.ndarray, p1: np.ndarray, thickness: float, color: np.ndarray) -> None:
+    """Anti-aliased thick line: coverage falls from 1 to 0 over the last pixel of the half-thickness."""
+    h, w = image.shape[:2]
+    r = thickness / 2.0
+    u0, u1 = sorted((p0[0], p1[0]))
+    v0, v1 = sorted((p0[1], p1[1]))
+    c0, c1 = max(int(np.floor(u0 - r - 1)), 0), min(int(np.ceil(u1 + r + 1)) + 1, w)
+    r0, r1 = max(int(np.floor(v0 - r - 1)), 0), min(int(np.ceil(v1 + r + 1)) + 1, h)
+    if c0 >= c1 or r0 >= r1:
+        return
+    vv, uu = np.mgrid[r0:r1, c0:c1]
+    d = p1 - p0
+    length2 = float(d @ d)
+    if length2 < 1e-12:
+        s = np.zeros_like(uu, dtype=np.float64)
+    else:
+        s = np.clip(((uu - p0[0]) * d[0] + (vv - p0[1]) * d[1]) / length2, 0.0, 1.0)
+    dist = np.hypot(uu - (p0[0] + s * d[0]), vv - (p0[1] + s * d[1]))
+    coverage = np.clip(r + 0.5 - dist, 0.0, 1.0)
+    if coverage.any():
+        _blend(image, slice(r0, r1), slice(c0, c1), coverage, color)
+
+
+def _clip_segment(
+    p0: np.ndarray, p1: np.ndarray, w: int, h: int, margin: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Liang–Barsky clip to the image plus a margin, so far-off end points do not blow up the raster box."""
+    lo, hi = np.array([-margin, -margin]), np.array([w - 1 + margin, h - 1 + margin])
+    d = p1 - p0
+    t0, t1 = 0.0, 1.0
+    for axis in (0, 1):
+        for p, q in ((-d[axis], p0[axis] - lo[axis]), (d[axis], hi[axis] - p0[axis])):
+            if abs(p) < 1e-12:
+                if q < 0:
+                    return None
+                continue
+            t = q / p
+            if p < 0:
+                t0 = max(t0, t)
+            else:
+                t1 = min(t1, t)
+    if t0 > t1:
+        return None
+    return p0 + t0 * d, p0 + t1 * d
+
+
+def _draw_label(image: np.ndarray, text: str, u: float, v: float, color: np.ndarray, scale: int = 2) -> None:
+    """Digits in a dark box whose top-left corner is near (u, v); clipped at the image border."""
+    h, w = image.shape[:2]
+    glyph_w, glyph_h = 3 * scale, 5 * scale
+    box_w, box_h = len(text) * (glyph_w + scale) + scale, glyph_h + 2 * scale
+    left = int(np.clip(round(u), 0, max(w - box_w, 0)))
+    top = int(np.clip(round(v), 0, max(h - box_h, 0)))
+    image[top : top + box_h, left : left + box_w] = (image[top : top + box_h, left : left + box_w] * 0.3).astype(
+        np.uint8
+    )
+    for i, char in enumerate(text):
+        rows = _DIGITS.get(char)
+        if rows is None:
+            continue
+        bits = np.array([[(row >> (2 - c)) & 1 for c in range(3)] for row in rows], dtype=bool)
+        mask = np.kron(bits, np.ones((scale, scale), dtype=bool))
+        y0, x0 = top + scale, left + scale + i * (glyph_w + scale)
+        region = image[y0 : y0 + glyph_h, x0 : x0 + glyph_w]
+        region[mask[: region.shape[0], : region.shape[1]]] = color
+
+
+def draw_grasps(
+    rgb: np.ndarray,
+    grasps: Grasps,
+    intrinsics: Any,
+    top_k: int | None = 20,
+    heatmap: np.ndarray | None = None,
+    *,
+    heatmap_alpha: float = 0.45,
+    thickness: float = 2.0,
+    labels: bool = True,
+    score_range: tuple[float, float] = (0.0, 1.0),
+) -> np.ndarray:
+    """Render the best grasps as gripper outlines on a copy of ``rgb``.
+
+    Each grasp is drawn as two fingers, the palm and an approach stem (``gripper_segments``), with a
+    dark halo for contrast, coloured by score (``score_colors``), best grasp drawn last (on top). Rank
+    labels (1 = best) sit next to the grasp point.
+
+    Args:
+        rgb: (H, W, 3) uint8 RGB image the grasps were detected in.
+        grasps: grasps in that camera's frame (any order; they are ranked by score here).
+        intrinsics: fx, fy, cx, cy of ``rgb`` (mapping, object with those attributes, or 3×3 K).
+        top_k: draw at most this many grasps (``None`` = all).
+        heatmap: optional (H, W) location heatmap in [0, 1] blended under the grasps.
+        heatmap_alpha: opacity of the heatmap where it is 1 (it fades out towards 0).
+        thickness: line width in pixels.
+        labels: draw rank numbers.
+        score_range: scores mapped to the ends of the colour ramp.
+
+    Returns:
+        (H, W, 3) uint8 RGB image.
+
+    Raises:
+        ValueError: naming ``rgb``, ``heatmap``, ``intrinsics`` or ``top_k`` when they are malformed.
+    """
+    image = np.asarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"rgb: must be an (H, W, 3) uint8 array, got shape {image.shape} dtype {image.dtype}")
+    if top_k is not None and (isinstance(top_k, bool) or int(top_k) < 0):
+        raise ValueError(f"top_k: must be a non-negative integer or None, got {top_k!r}")
+    out = image.copy()
+    h, w = out.shape[:2]
+    if heatmap is not None:
+        heat = np.asarray(heatmap, dtype=np.float64)
+        if heat.shape != (h, w):
+            raise ValueError(f"heatmap: must have the image's shape {(h, w)}, got {heat.shape}")
+        heat = np.clip(np.nan_to_num(heat, nan=0.0), 0.0, 1.0)
+        alpha = heatmap_alpha * np.sqrt(heat)[..., None]  # sqrt: weak peaks stay visible
+        out = np.round(out * (1.0 - alpha) + colorize(heat) * alpha).astype(np.uint8)
+    chosen = grasps.top(len(grasps) if top_k is None else int(top_k))
+    if len(chosen) == 0:
+        return out
+    segments = gripper_segments(chosen)
+    uv, valid = project_points(segments, intrinsics)
+    centers, center_valid = project_points(chosen.translations, intrinsics)
+    colors = score_colors(chosen.scores, score_range).astype(np.float64)
+    halo = np.zeros(3)
+    margin = 4.0 * thickness
+    for rank in range(len(chosen) - 1, -1, -1):  # worst first, so the best ends up on top
+        if not valid[rank].all():
+            continue  # some of the gripper is behind the camera: skip rather than draw nonsense
+        clipped = [_clip_segment(a, b, w, h, margin) for a, b in uv[rank]]
+        for layer_color, layer_width in ((halo, thickness + 2.0), (colors[rank], thickness)):
+            for seg in clipped:
+                if seg is not None:
+                    _draw_segment(out, seg[0], seg[1], layer_width, layer_color)
+        if labels and center_valid[rank]:
+            cu, cv = centers[rank]
+            if -margin <= cu < w + margin and -margin <= cv < h + margin:
+                _draw_label(out, str(rank + 1), cu + 3 * thickness, cv + 3 * thickness, colors[rank])
+    return out
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def encode_png(rgb: np.ndarray, compression: int = 6, backend: str = "auto") -> bytes:
+    """Encode an (H, W, 3) uint8 RGB image as PNG bytes.
+
+    Args:
+        rgb: the image.
+        compression: zlib level 0–9.
+        backend: ``"auto"`` (cv2 when installed, about 2× faster, else zlib), ``"cv2"`` or ``"zlib"``.
+    """
+    image = np.ascontiguousarray(rgb)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"rgb: must be an (H, W, 3) uint8 array, got shape {image.shape} dtype {image.dtype}")
+    if backend not in ("auto", "cv2", "zlib"):
+        raise ValueError(f"backend: must be auto, cv2 or zlib, got {backend!r}")
+    cv2: Any = None
+    if backend != "zlib":
+        try:
+            import cv2
+        except ImportError:
+            if backend == "cv2":
+                raise
+    if cv2 is not None:
+        ok, data = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, compression])
+        if ok:
+            return data.tobytes()
+    h, w = image.shape[:2]
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), image.reshape(h, w * 3)], axis=1).tobytes()  # filter 0
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", header)
+        + _png_chunk(b"IDAT", zlib.compress(raw, compression))
+        + _png_chunk(b"IEND", b"")
+    )
