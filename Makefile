@@ -12,6 +12,7 @@ $(STAMP): pyproject.toml clients/python/pyproject.toml
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
 	$(BIN)/pip install -q -e clients/python -e '.[dev]'
+	-sh scripts/install_browser.sh  # headless Chromium for the demo-page test; idempotent
 	touch $(STAMP)
 
 setup: $(STAMP)
