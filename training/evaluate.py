@@ -28,7 +28,7 @@ import numpy as np
 from model.gripper import voxel_downsample
 from model.types import DetectionResult, DetectOptions
 from training.eval.primitives import table_block
-from training.eval.view_eval import EvalConfig, SceneObject, ViewResult, evaluate_view
+from training.eval.view_eval import EvalConfig, SceneObject, ViewResult, contact_radius_for, evaluate_view
 
 __all__ = ["EvalSummary", "GraspMethod", "evaluate_method", "main", "view_table_points"]
 
@@ -145,12 +145,13 @@ def _plane_to_pose(plane: np.ndarray) -> np.ndarray:
 
 
 class _ModelCache:
-    """Object models (object frame) and their 8 mm voxels, loaded once per object id."""
+    """Object models (object frame), their 8 mm voxels and contact radius, loaded once per object id."""
 
-    def __init__(self, layout: Any, voxel: float) -> None:
+    def __init__(self, layout: Any, voxel: float, contact_radius: float) -> None:
         self.layout = layout
         self.voxel = voxel
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.contact_radius = contact_radius
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, float]] = {}
 
     def scene_object(self, object_id: int, pose: np.ndarray) -> SceneObject:
         if object_id not in self._cache:
@@ -160,10 +161,11 @@ class _ModelCache:
                 points,
                 np.asarray(normals, dtype=np.float64),
                 voxel_downsample(points, self.voxel),
+                contact_radius_for(points, self.contact_radius),
             )
-        points, normals, voxels = self._cache[object_id]
+        points, normals, voxels, radius = self._cache[object_id]
         r, t = pose[:3, :3], pose[:3, 3]
-        return SceneObject(object_id, points @ r.T + t, normals @ r.T, voxels @ r.T + t)
+        return SceneObject(object_id, points @ r.T + t, normals @ r.T, voxels @ r.T + t, radius)
 
 
 def _pick_views(view_ids: Sequence[int], max_views: int | None) -> list[int]:
@@ -199,7 +201,7 @@ def evaluate_method(
         The accumulated :class:`EvalSummary`.
     """
     summary = EvalSummary(mu_grid=tuple(config.mu_grid))
-    models = _ModelCache(layout, config.model_voxel)
+    models = _ModelCache(layout, config.model_voxel, config.contact_radius)
     table = table_block()
     for scene_id in scene_ids:
         for ann_id in _pick_views(layout.view_ids(scene_id), max_views):

@@ -151,3 +151,13 @@ def test_width_clip_and_bad_input(objects: list[SceneObject], table: np.ndarray)
         evaluate_view(Grasps([np.nan], 0.05, [[0, 0, 0.5]], [np.eye(3)]), objects, table)
     result = evaluate_view(Grasps([0.5], 0.3, [[0, 0, 0.5]], [np.eye(3)]), objects, table, EvalConfig())
     assert result.grasps.widths.tolist() == [0.10]
+
+
+def test_contact_radius_grows_with_sparse_models() -> None:
+    from training.eval.primitives import box_surface
+    from training.eval.view_eval import contact_radius_for
+
+    dense, _ = box_surface((0.04, 0.06, 0.1), spacing=0.001)
+    sparse, _ = box_surface((0.04, 0.06, 0.1), spacing=0.01)
+    assert contact_radius_for(dense) == 0.003
+    assert contact_radius_for(sparse) == pytest.approx(0.0075, rel=0.05)

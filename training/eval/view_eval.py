@@ -29,7 +29,15 @@ from e3grasp_client.grasps import Grasps
 from model.gripper import GRASPNET_EVAL_GRIPPER, GripperGeometry, grasp_collisions, voxel_downsample
 from training.eval.force_closure import MU_GRID, force_closure_quality
 
-__all__ = ["EvalConfig", "SceneObject", "ViewResult", "evaluate_view", "grasp_nms", "select_top_grasps"]
+__all__ = [
+    "EvalConfig",
+    "SceneObject",
+    "ViewResult",
+    "contact_radius_for",
+    "evaluate_view",
+    "grasp_nms",
+    "select_top_grasps",
+]
 
 
 @dataclass(frozen=True)
@@ -75,12 +83,15 @@ class SceneObject:
         normals: (P, 3) outward unit normals in the camera frame.
         voxel_points: (V, 3) the same surface voxelised at ``EvalConfig.model_voxel`` (assignment,
             collision, emptiness); computed from ``points`` when not given.
+        contact_radius: force-closure contact radius for this model (m); ``EvalConfig.contact_radius``
+            when None. Sparse models need a larger one (see :func:`contact_radius_for`).
     """
 
     object_id: int
     points: np.ndarray
     normals: np.ndarray
     voxel_points: np.ndarray | None = None
+    contact_radius: float | None = None
 
     @classmethod
     def from_model(
@@ -129,6 +140,22 @@ class ViewResult:
     colliding: np.ndarray
     empty: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
+
+
+def contact_radius_for(points: np.ndarray, minimum: float = 0.003, sample: int = 2000) -> float:
+    """A contact radius that a jaw line cannot slip through: max(minimum, 0.75 × point spacing).
+
+    The spacing is the median nearest-neighbour distance of up to ``sample`` model points.
+    """
+    from scipy.spatial import cKDTree  # training extra
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 2:
+        return minimum
+    rng = np.random.default_rng(0)
+    subset = pts[rng.choice(len(pts), size=min(sample, len(pts)), replace=False)]
+    distances, _ = cKDTree(pts).query(subset, k=2)
+    return max(minimum, 0.75 * float(np.median(distances[:, 1])))
 
 
 def _canonical_order(grasps: Grasps) -> np.ndarray:
@@ -291,9 +318,8 @@ def evaluate_view(
         empty[members] = check.empty
         ok = members[check.valid]
         if len(ok):
-            qualities[ok] = force_closure_quality(
-                objects[k].points, objects[k].normals, selected[ok], mu_grid, config.contact_radius
-            )
+            radius = objects[k].contact_radius or config.contact_radius
+            qualities[ok] = force_closure_quality(objects[k].points, objects[k].normals, selected[ok], mu_grid, radius)
 
     # ``selected`` is still in canonical (score-descending, tie-broken) order: that is the ranking.
     return ViewResult(
