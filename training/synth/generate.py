@@ -25,7 +25,7 @@ from training.synth.camera import intrinsic_matrix, realsense_intrinsics, sample
 from training.synth.layout import FACTOR_DEPTH, SceneRecord, scene_name, write_model, write_scene
 from training.synth.noise import add_depth_noise
 from training.synth.objects import OBJECT_LIST, ObjectLibrary
-from training.synth.scene import TabletopScene, vhacd_path
+from training.synth.scene import TabletopScene, collision_hull_path
 
 log = logging.getLogger("e3grasp.synth")
 
@@ -118,9 +118,9 @@ class SceneGenerator:
         return self._clouds[object_id]
 
     def prepare_object(self, object_id: int) -> None:
-        """Build an object's one-off assets: mesh, VHACD decomposition, model file, grasp labels."""
+        """Build an object's one-off assets: mesh, collision hull, model file, grasp labels."""
         write_model(self.root, object_id, self.library.mesh(object_id))
-        vhacd_path(self.library, object_id)
+        collision_hull_path(self.library, object_id)
         self.labels(object_id)
         self._labels.pop(object_id, None)  # keep the preparing process small
 
@@ -130,7 +130,7 @@ class SceneGenerator:
         for object_id in self.pool:
             files = (
                 self.root / "grasp_label" / f"{object_id:03d}_labels.npz",
-                self.library.cache_dir / "vhacd" / f"{object_id:03d}.obj",
+                self.library.cache_dir / "hulls" / f"{object_id:03d}.obj",
                 self.root / "models" / f"{object_id:03d}" / "nontextured.ply",
             )
             if not all(f.is_file() for f in files):
@@ -260,7 +260,7 @@ def run(config: SynthConfig, scene_ids: Iterable[int], workers: int = 1, progres
 
     objects = gen.missing_objects() if todo else []
     if objects:
-        log.info("preparing %d objects (mesh, VHACD, grasp labels), once", len(objects))
+        log.info("preparing %d objects (mesh, collision hull, grasp labels), once", len(objects))
     if workers <= 1 or len(todo) <= 1:
         global _WORKER
         _WORKER = gen

@@ -3,8 +3,8 @@
 Settling follows data-feasibility.md §2: objects fall from 15–45 cm at random orientations into a
 temporary 36 × 36 cm pen of four static walls (without it balls and cans roll away), 1/240 s steps, a
 stillness check every 60 steps after 1 s (max |v| + 0.1 |ω| < 5 mm/s) capped at 10 s; then the pen is
-removed and the scene steps 0.5 s more. Collision shapes are VHACD decompositions of the object meshes
-(pybullet treats one dynamic mesh as its convex hull, so bowls and mugs need them), cached on disk.
+removed and the scene steps 0.5 s more. Collision shapes are the objects' convex hulls (see
+:func:`collision_hull_path` for why not VHACD), cached on disk.
 Rendering is pybullet's TinyRenderer: RGB, z-depth and body ids in one call.
 """
 
@@ -35,31 +35,19 @@ class RenderedView:
     segmentation: np.ndarray  # (H, W) int32: 0 = table/background, object id + 1 else
 
 
-def vhacd_path(library: ObjectLibrary, object_id: int) -> Path:
-    """VHACD collision decomposition of an object (computed once, cached beside the meshes)."""
-    path = library.cache_dir / "vhacd" / f"{int(object_id):03d}.obj"
+def collision_hull_path(library: ObjectLibrary, object_id: int) -> Path:
+    """Convex hull of an object's mesh for pybullet's collision shape (computed once, cached).
+
+    VHACD decompositions (data-feasibility.md §2) cost 8–11 s per YCB object on the shared 2-core machine,
+    which would dominate the run; the hull is exact for every object/table contact and only differs when
+    one object settles *into* another's concavity (a bowl, a mug), where it rests on the hull instead.
+    """
+    path = library.cache_dir / "hulls" / f"{int(object_id):03d}.obj"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.obj")
-        log = path.with_name(f".{path.stem}.tmp{os.getpid()}.log")
-        mesh_file = str(library.mesh_path(object_id))
-        client = pybullet.connect(pybullet.DIRECT)
-        saved = os.dup(1)
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        try:
-            os.dup2(devnull, 1)  # VHACD prints pages of progress to the C stdout
-            pybullet.vhacd(
-                mesh_file, str(tmp), str(log), resolution=100000, maxNumVerticesPerCH=64, physicsClientId=client
-            )
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
-            os.close(devnull)
-            pybullet.disconnect(client)
-        if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise RuntimeError(f"VHACD failed for {library.mesh_path(object_id)}")
+        library.mesh(object_id).convex_hull.export(tmp)
         os.replace(tmp, path)
-        log.unlink(missing_ok=True)
     return path
 
 
@@ -105,7 +93,7 @@ class TabletopScene:
         """Add an object at a 4×4 object→world pose; returns the body id."""
         mesh_file = str(self.library.mesh_path(object_id))
         col = pybullet.createCollisionShape(
-            pybullet.GEOM_MESH, fileName=str(vhacd_path(self.library, object_id)), physicsClientId=self.client
+            pybullet.GEOM_MESH, fileName=str(collision_hull_path(self.library, object_id)), physicsClientId=self.client
         )
         vis = pybullet.createVisualShape(
             pybullet.GEOM_MESH, fileName=mesh_file, rgbaColor=[*rgb, 1], physicsClientId=self.client
