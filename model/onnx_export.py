@@ -212,17 +212,18 @@ def _example_input(batch: int, cfg: Any, gen: torch.Generator) -> torch.Tensor:
 
 
 def compare_with_torch(net: E3GNet, exported: ExportedModel, batch_sizes: Sequence[int] = (1, 2), seed: int = 0
-                       ) -> dict[str, float]:  # fmt: skip
-    """Max abs difference between onnxruntime and torch per output, over random frames of each batch size.
+                       ) -> dict[str, dict[str, float]]:  # fmt: skip
+    """onnxruntime vs torch per output, over random detector-like frames of each batch size.
 
     Returns:
-        ``{output_name: max_abs_diff}`` for every dense (and regional) output.
+        ``{output_name: {"max_abs_diff": ..., "max_abs_value": ...}}`` for every dense (and regional)
+        output; ``max_abs_value`` is the torch output's scale, to judge float32 noise on large maps.
     """
     import onnxruntime as ort
 
     gen = torch.Generator().manual_seed(seed)
     cfg = net.config
-    diffs: dict[str, float] = {}
+    stats: dict[str, dict[str, float]] = {}
     sessions = [(exported.dense, DENSE_INPUT, DENSE_OUTPUTS)]
     if exported.regional is not None:
         sessions.append((exported.regional, REGIONAL_INPUT, REGIONAL_OUTPUTS))
@@ -240,9 +241,10 @@ def compare_with_torch(net: E3GNet, exported: ExportedModel, batch_sizes: Sequen
                     ref = net.regional_head(x)
             got = session.run(list(names), {input_name: x.numpy()})
             for name, value in zip(names, got, strict=True):
-                diff = float(np.abs(value - ref[name].numpy()).max())
-                diffs[name] = max(diffs.get(name, 0.0), diff)
-    return diffs
+                entry = stats.setdefault(name, {"max_abs_diff": 0.0, "max_abs_value": 0.0})
+                entry["max_abs_diff"] = max(entry["max_abs_diff"], float(np.abs(value - ref[name].numpy()).max()))
+                entry["max_abs_value"] = max(entry["max_abs_value"], float(ref[name].abs().max()))
+    return stats
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -286,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report: dict[str, Any] = {k: v for k, v in exported.metadata.items() if k != "config"}
     report["directory"] = str(exported.directory)
     if args.check:
-        report["max_abs_diff"] = compare_with_torch(det.model, exported)
+        report["onnxruntime_vs_torch"] = compare_with_torch(det.model, exported)
     sys.stdout.write(json.dumps(report, indent=2) + "\n")
     return 0
 
