@@ -118,6 +118,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--runs", type=int, default=30)
     p.add_argument("--warmup", type=int, default=5)
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
+    p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
+                   help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip
     args = p.parse_args(argv)
+    if args.backend == "onnx":
+        from benchmarks.bench_onnx import main as bench_onnx_main
+
+        return bench_onnx_main(argv)
     print(json.dumps(run(args), indent=2))
     return 0
