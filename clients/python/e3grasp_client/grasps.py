@@ -26,7 +26,8 @@ GRASPNET_ROW_LEN = 17
 
 # Rotation that maps the GraspNet gripper frame (approach = x) onto a tool frame whose approach axis
 # is z and closing axis is y, as most robot TCPs (Franka, UR + Robotiq) are set up:
-# tool z = gripper x, tool y = gripper y, tool x = gripper y × gripper x = -gripper z.
+# tool z = gripper x, tool y = gripper y, tool x = gripper y × gripper x = -gripper z; the columns of this
+# matrix are the tool axes in gripper coordinates, so R_tool = R_gripper @ GRIPPER_TO_TOOL_Z.
 GRIPPER_TO_TOOL_Z = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 
 
@@ -248,7 +249,7 @@ class Grasps:
                 TCP, for TCPs defined at the flange or palm rather than between the fingertips.
         """
         poses = self.as_matrices()
-        poses[:, :3, :3] = self.rotations @ GRIPPER_TO_TOOL_Z.T
+        poses[:, :3, :3] = self.rotations @ GRIPPER_TO_TOOL_Z  # columns: tool x, y, z in gripper coordinates
         poses[:, :3, 3] = self.translations - tcp_offset * self.approaches
         return poses
 
