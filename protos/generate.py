@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output package directory")
     args = parser.parse_args(argv)
     for path in generate(args.out):
-        print(path)
+        sys.stdout.write(f"{path}\n")
     return 0
 
 

@@ -160,6 +160,10 @@ class DynamicBatcher(Generic[T, R]):
         batches = self._waiting / self.max_batch_size + 1
         return max(1, math.ceil(batches * self._batch_time_s))
 
+    async def run_in_worker(self, fn: Callable[..., R], *args: object) -> R:
+        """Run ``fn(*args)`` in the inference thread, serialised with batches (e.g. warm-up)."""
+        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+
     # ----------------------------------------------------------------- submit
     async def submit(self, item: T, timeout_s: float | None = None) -> Completed[R]:
         """Queue one item and wait for its result.
@@ -184,9 +188,7 @@ class DynamicBatcher(Generic[T, R]):
             self._observer.on_expired()
             raise DeadlineExceeded("deadline already passed when the request arrived")
         loop = asyncio.get_running_loop()
-        pending: _Pending[T] = _Pending(
-            item, loop.create_future(), now, None if timeout_s is None else now + timeout_s
-        )
+        pending: _Pending[T] = _Pending(item, loop.create_future(), now, None if timeout_s is None else now + timeout_s)
         self._waiting += 1
         self._observer.on_queue_depth(self._waiting)
         self._queue.put_nowait(pending)
@@ -290,9 +292,7 @@ class DynamicBatcher(Generic[T, R]):
             if p.future.done():
                 continue
             if ok:
-                p.future.set_result(
-                    Completed(value, (started - p.enqueued_at) * 1000.0, compute_s * 1000.0, len(live))
-                )
+                p.future.set_result(Completed(value, (started - p.enqueued_at) * 1000.0, compute_s * 1000.0, len(live)))
             else:
                 p.future.set_exception(value)  # type: ignore[arg-type]
 

@@ -1,11 +1,11 @@
 """Domain errors of the service; each transport maps them to its own status codes in one place.
 
-    ServiceError
-    ├── InvalidInput(field, reason)  → REST 422 · gRPC INVALID_ARGUMENT
-    ├── PayloadTooLarge(limit)       → REST 413 · gRPC RESOURCE_EXHAUSTED
-    ├── Overloaded(retry_after_s)    → REST 503 + Retry-After · gRPC RESOURCE_EXHAUSTED + retry-after
-    ├── DeadlineExceeded             → REST 504 · gRPC DEADLINE_EXCEEDED
-    └── NotReady                     → REST 503 · gRPC UNAVAILABLE (warming up or draining)
+ServiceError
+├── InvalidInput(field, reason)  → REST 422 · gRPC INVALID_ARGUMENT
+├── PayloadTooLarge(limit)       → REST 413 · gRPC RESOURCE_EXHAUSTED
+├── Overloaded(retry_after_s)    → REST 503 + Retry-After · gRPC RESOURCE_EXHAUSTED + retry-after
+├── DeadlineExceeded             → REST 504 · gRPC DEADLINE_EXCEEDED
+└── NotReady                     → REST 503 · gRPC UNAVAILABLE (warming up or draining)
 """
 
 from __future__ import annotations

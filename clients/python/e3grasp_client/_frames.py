@@ -1,0 +1,154 @@
+"""Client-side frame checks and encoding: numpy arrays (or already-encoded PNG/JPEG bytes) → wire parts.
+
+Checks run before anything is sent, so a wrong shape or dtype fails fast with ``InvalidRequest``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from e3grasp_client._errors import InvalidRequest
+
+ImageLike = Any  # np.ndarray, or bytes holding a PNG / JPEG file
+OPTION_ALIASES = {"top_k": "max_grasps"}
+
+
+@dataclass
+class Frame:
+    """One RGB-D frame for ``stream()`` (``detect()`` takes the same fields as arguments).
+
+    Attributes:
+        rgb: (H, W, 3) uint8 RGB array, or PNG/JPEG bytes.
+        depth: (H, W) uint16 (sensor units) or float32 array, or 16-bit PNG bytes.
+        intrinsics: mapping with fx, fy, cx, cy, or a 3×3 matrix K.
+        depth_scale: metres per depth unit (RealSense D4xx: 0.001).
+        request_id: echoed in the result (the stream client numbers frames when empty).
+        frame_id: camera frame name echoed in the grasps.
+        stamp: capture time (s), echoed.
+        options: detection options (``max_grasps``/``top_k``, ``min_score``, ``extrinsics`` ...).
+    """
+
+    rgb: ImageLike
+    depth: ImageLike
+    intrinsics: Any
+    depth_scale: float = 0.001
+    request_id: str = ""
+    frame_id: str = ""
+    stamp: float = 0.0
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Part:
+    """One payload: bytes plus how the server should read it."""
+
+    data: bytes
+    encoding: str  # "raw", "png", "jpeg"
+    height: int | None = None
+    width: int | None = None
+    dtype: str | None = None  # depth only: "uint16" or "float32"
+
+
+def _sniff(data: bytes) -> str:
+    if data[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    if data[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    raise InvalidRequest("bytes payloads must be PNG or JPEG files; pass raw pixels as numpy arrays", "rgb")
+
+
+def encode_rgb(rgb: ImageLike) -> Part:
+    """RGB as raw bytes (arrays) or the given PNG/JPEG bytes."""
+    if isinstance(rgb, (bytes, bytearray, memoryview)):
+        data = bytes(rgb)
+        return Part(data, _sniff(data))
+    a = np.asarray(rgb)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise InvalidRequest(f"rgb must have shape (H, W, 3), got {a.shape}", "rgb")
+    if a.dtype != np.uint8:
+        raise InvalidRequest(f"rgb must be uint8, got {a.dtype}", "rgb")
+    return Part(np.ascontiguousarray(a).tobytes(), "raw", a.shape[0], a.shape[1])
+
+
+def encode_depth(depth: ImageLike) -> Part:
+    """Depth as raw little-endian uint16/float32 (arrays) or the given 16-bit PNG bytes."""
+    if isinstance(depth, (bytes, bytearray, memoryview)):
+        data = bytes(depth)
+        kind = _sniff(data)
+        if kind != "png":
+            raise InvalidRequest("depth bytes must be a 16-bit PNG (JPEG is lossy)", "depth")
+        return Part(data, kind)
+    a = np.asarray(depth)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim != 2:
+        raise InvalidRequest(f"depth must have shape (H, W), got {a.shape}", "depth")
+    if a.dtype == np.uint16:
+        return Part(a.astype("<u2", copy=False).tobytes(), "raw", a.shape[0], a.shape[1], "uint16")
+    if a.dtype in (np.float32, np.float64):
+        return Part(a.astype("<f4", copy=False).tobytes(), "raw", a.shape[0], a.shape[1], "float32")
+    raise InvalidRequest(f"depth must be uint16 (sensor units) or float32, got {a.dtype}", "depth")
+
+
+def encode_mask(mask: Any, name: str) -> Part:
+    """A mask array (non-zero = True) as raw uint8, or given PNG bytes."""
+    if isinstance(mask, (bytes, bytearray, memoryview)):
+        return Part(bytes(mask), "png")
+    a = np.asarray(mask)
+    if a.ndim != 2:
+        raise InvalidRequest(f"{name} must have shape (H, W), got {a.shape}", name)
+    return Part((a != 0).astype(np.uint8).tobytes(), "raw", a.shape[0], a.shape[1])
+
+
+def normalize_intrinsics(intrinsics: Any) -> dict[str, float]:
+    """{fx, fy, cx, cy} from a mapping (fx.. or K) or a 3×3 matrix; checks values are finite, f > 0."""
+    if intrinsics is None:
+        raise InvalidRequest("intrinsics are required (fx, fy, cx, cy or a 3x3 K)", "intrinsics")
+    if isinstance(intrinsics, Mapping):
+        if "fx" not in intrinsics and "K" in intrinsics:
+            return normalize_intrinsics(intrinsics["K"])
+        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in intrinsics]
+        if missing:
+            raise InvalidRequest(f"intrinsics.{missing[0]} is required", f"intrinsics.{missing[0]}")
+        values = {k: intrinsics[k] for k in ("fx", "fy", "cx", "cy")}
+    else:
+        k = np.asarray(intrinsics, dtype=np.float64)
+        if k.shape != (3, 3):
+            raise InvalidRequest(f"intrinsics matrix must be 3x3, got {k.shape}", "intrinsics")
+        values = {"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2]}
+    out = {}
+    for key, value in values.items():
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            raise InvalidRequest(f"intrinsics.{key} must be a number, got {value!r}", f"intrinsics.{key}") from None
+        if not math.isfinite(number) or (key in ("fx", "fy") and number <= 0):
+            raise InvalidRequest(f"intrinsics.{key} must be finite (and > 0 for focal lengths)", f"intrinsics.{key}")
+        out[key] = number
+    return out
+
+
+def normalize_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """JSON-friendly options: aliases resolved (``top_k`` → ``max_grasps``), arrays → lists."""
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        name = OPTION_ALIASES.get(key, key)
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, np.generic):
+            value = value.item()
+        out[name] = value
+    return out
+
+
+def check_same_size(rgb: Part, depth: Part) -> None:
+    if rgb.height is not None and depth.height is not None and (rgb.height, rgb.width) != (depth.height, depth.width):
+        raise InvalidRequest(
+            f"depth is {depth.width}x{depth.height} but rgb is {rgb.width}x{rgb.height}; they must be registered",
+            "depth",
+        )

@@ -1,0 +1,341 @@
+"""gRPC client: ``GraspGrpcClient(target).detect(...)`` (unary) and ``.stream(frames)`` (bidirectional).
+
+Message limits are raised on the client as well (64 MiB), so a 1280x720 RGB-D frame (4.6 MB, over
+gRPC's 4 MiB default) passes and the server's own limit decides what is too large.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable, Iterator, Mapping
+from typing import Any
+
+import grpc
+import numpy as np
+from google.protobuf import json_format
+
+from e3grasp_client._errors import (
+    DeadlineExceeded,
+    E3GraspError,
+    InvalidRequest,
+    Overloaded,
+    PayloadTooLarge,
+    ServerError,
+    ServerUnavailable,
+)
+from e3grasp_client._frames import (
+    Frame,
+    ImageLike,
+    Part,
+    check_same_size,
+    encode_depth,
+    encode_mask,
+    encode_rgb,
+    normalize_intrinsics,
+    normalize_options,
+)
+from e3grasp_client._proto import grasp_pb2 as pb
+from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+from e3grasp_client._result import DetectResult
+from e3grasp_client._retry import RetryPolicy, call_with_retry
+from e3grasp_client.grasps import Grasps
+
+CLIENT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+READINESS_SERVICE = "e3grasp.v1.GraspDetection"
+_ENCODING = {"raw": pb.ENCODING_RAW, "png": pb.ENCODING_PNG, "jpeg": pb.ENCODING_JPEG}
+_DTYPE = {"uint16": pb.DEPTH_DTYPE_UINT16, "float32": pb.DEPTH_DTYPE_FLOAT32}
+_SCALARS = {"max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width",
+            "collision_check", "base_frame_id"}  # fmt: skip
+
+
+def _metadata(err: grpc.RpcError) -> dict[str, str]:
+    try:
+        return dict(err.trailing_metadata() or ())
+    except Exception:  # noqa: BLE001 - some errors (e.g. channel closed) carry no metadata
+        return {}
+
+
+def error_from_rpc(err: grpc.RpcError) -> E3GraspError:
+    """Map a gRPC error to the client's error tree."""
+    code, details = err.code(), err.details() or ""
+    meta = _metadata(err)
+    if code == grpc.StatusCode.INVALID_ARGUMENT:
+        return InvalidRequest(details, meta.get("e3grasp-field") or details.split(":")[0] or None)
+    if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
+        if "retry-after" in meta:
+            return Overloaded(details, float(meta["retry-after"]))
+        return PayloadTooLarge(details)
+    if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+        return DeadlineExceeded(details or "deadline exceeded")
+    if code == grpc.StatusCode.UNAVAILABLE:
+        return ServerUnavailable(details or "unavailable")
+    return ServerError(f"{code.name}: {details}")
+
+
+def _stream_error(error: pb.Error) -> E3GraspError:
+    kinds: dict[str, type[E3GraspError]] = {
+        "RESOURCE_EXHAUSTED": Overloaded,
+        "DEADLINE_EXCEEDED": DeadlineExceeded,
+        "UNAVAILABLE": ServerUnavailable,
+    }
+    if error.code == "INVALID_ARGUMENT":
+        return InvalidRequest(error.message, error.field or None)
+    if error.code == "RESOURCE_EXHAUSTED" and error.field:
+        return PayloadTooLarge(error.message)
+    return kinds.get(error.code, ServerError)(error.message)
+
+
+def grasps_from_proto(items: Iterable[pb.Grasp], frame_id: str) -> Grasps:
+    items = list(items)
+    if not items:
+        return Grasps.empty(frame_id)
+    return Grasps.from_quaternions(
+        [g.score for g in items],
+        [g.width for g in items],
+        [(g.position.x, g.position.y, g.position.z) for g in items],
+        [(g.orientation.x, g.orientation.y, g.orientation.z, g.orientation.w) for g in items],
+        heights=[g.height for g in items],
+        depths=[g.depth for g in items],
+        object_ids=[g.object_id for g in items],
+        frame_id=frame_id,
+    )
+
+
+def result_from_proto(msg: pb.DetectResponse) -> DetectResult:
+    """A ``DetectResult`` from a DetectResponse."""
+    result = DetectResult(
+        grasps=grasps_from_proto(msg.grasps, msg.frame_id or "camera"),
+        timings=dict(msg.timings_ms),
+        warnings=list(msg.warnings),
+        model_id=msg.model_id,
+        request_id=msg.request_id,
+        stamp=msg.stamp,
+        options=json_format.MessageToDict(msg.applied_options) if msg.HasField("applied_options") else {},
+        dropped_request_ids=list(msg.dropped_request_ids),
+        error=_stream_error(msg.error) if msg.HasField("error") else None,
+    )
+    if msg.base_frame_id:
+        result.grasps_base = grasps_from_proto(msg.grasps_base, msg.base_frame_id)
+    return result
+
+
+def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.DetectOptions:
+    out = pb.DetectOptions()
+    for key, value in normalize_options(options).items():
+        if key in _SCALARS:
+            try:
+                setattr(out, key, value)
+            except (TypeError, ValueError) as err:
+                raise InvalidRequest(f"options.{key}: {err}", f"options.{key}") from None
+        elif key == "roi":
+            out.roi.extend(float(v) for v in value)
+        elif key == "extrinsics":
+            out.extrinsics.extend(float(v) for v in np.asarray(value, dtype=np.float64).reshape(-1))
+        else:
+            raise InvalidRequest(f"options.{key}: unknown option", f"options.{key}")
+    for name, part in masks.items():
+        getattr(out, name).CopyFrom(pb.Mask(data=part.data, encoding=_ENCODING[part.encoding]))
+    return out
+
+
+def build_request(
+    rgb: ImageLike,
+    depth: ImageLike,
+    intrinsics: Any,
+    *,
+    depth_scale: float = 0.001,
+    request_id: str = "",
+    frame_id: str = "",
+    stamp: float = 0.0,
+    workspace_mask: Any = None,
+    object_mask: Any = None,
+    **options: Any,
+) -> pb.DetectRequest:
+    """A DetectRequest from numpy arrays (or PNG/JPEG bytes); checks shapes before anything is sent."""
+    rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
+    check_same_size(rgb_part, depth_part)
+    masks = {n: encode_mask(m, n) for n, m in (("workspace_mask", workspace_mask), ("object_mask", object_mask))
+             if m is not None}  # fmt: skip
+    k = normalize_intrinsics(intrinsics)
+    size = rgb_part if rgb_part.height is not None else depth_part
+    return pb.DetectRequest(
+        request_id=request_id,
+        rgb=rgb_part.data,
+        rgb_encoding=_ENCODING[rgb_part.encoding],
+        depth=depth_part.data,
+        depth_encoding=_ENCODING[depth_part.encoding],
+        depth_dtype=_DTYPE.get(depth_part.dtype or "uint16", pb.DEPTH_DTYPE_UINT16),
+        height=size.height or 0,
+        width=size.width or 0,
+        depth_scale=float(depth_scale),
+        intrinsics=pb.CameraIntrinsics(**k),
+        options=_options_proto(options, masks),
+        frame_id=frame_id,
+        stamp=float(stamp),
+    )
+
+
+class _HealthCodec:
+    """grpc.health.v1 Check messages by hand (two fields), so the client needs no grpcio-health-checking."""
+
+    @staticmethod
+    def encode(service: str) -> bytes:
+        data = service.encode()
+        if not data:
+            return b""
+        if len(data) > 127:
+            raise ValueError("service name too long")
+        return b"\x0a" + bytes([len(data)]) + data
+
+    @staticmethod
+    def decode(data: bytes) -> int:
+        # HealthCheckResponse { ServingStatus status = 1; } → b"\x08" + varint; absent = UNKNOWN (0).
+        return data[1] if len(data) >= 2 and data[0] == 0x08 else 0
+
+
+class GraspGrpcClient:
+    """Synchronous gRPC client of the e3grasp service.
+
+    Args:
+        target: ``host:port`` (a ``grpc://`` prefix is accepted).
+        timeout_s: default per-call deadline, propagated to the server.
+        retry: retry policy for RESOURCE_EXHAUSTED-with-retry-after and UNAVAILABLE.
+        max_message_bytes: client-side send/receive limit.
+
+    Example:
+        >>> with GraspGrpcClient("localhost:50051") as client:  # doctest: +SKIP
+        ...     for result in client.stream(frames):
+        ...         print(result.request_id, len(result.grasps))
+    """
+
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 10.0,
+        retry: RetryPolicy | None = None,
+        max_message_bytes: int = CLIENT_MAX_MESSAGE_BYTES,
+    ) -> None:
+        self.target = target.removeprefix("grpc://")
+        self.timeout_s = timeout_s
+        self.retry = retry or RetryPolicy()
+        self._channel = grpc.insecure_channel(
+            self.target,
+            options=[
+                ("grpc.max_send_message_length", max_message_bytes),
+                ("grpc.max_receive_message_length", max_message_bytes),
+            ],
+        )
+        self._stub = pb_grpc.GraspDetectionStub(self._channel)
+        self._health = self._channel.unary_unary(
+            "/grpc.health.v1.Health/Check",
+            request_serializer=_HealthCodec.encode,
+            response_deserializer=_HealthCodec.decode,
+        )
+
+    # ----------------------------------------------------------------- lifecycle
+    def close(self) -> None:
+        """Close the channel."""
+        self._channel.close()
+
+    def __enter__(self) -> GraspGrpcClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----------------------------------------------------------------- health and info
+    def health(self, service: str = "", timeout_s: float | None = None) -> str:
+        """grpc.health.v1 status of ``service`` ("" = liveness): ``SERVING``, ``NOT_SERVING``, ``UNKNOWN``
+        or ``UNREACHABLE``."""
+        try:
+            status = self._health(service, timeout=timeout_s or self.timeout_s)
+        except grpc.RpcError:
+            return "UNREACHABLE"
+        return {1: "SERVING", 2: "NOT_SERVING", 3: "SERVICE_UNKNOWN"}.get(status, "UNKNOWN")
+
+    def is_live(self, timeout_s: float | None = None) -> bool:
+        """Health of service "" is SERVING."""
+        return self.health("", timeout_s) == "SERVING"
+
+    def is_ready(self, timeout_s: float | None = None) -> bool:
+        """Health of ``e3grasp.v1.GraspDetection`` is SERVING (warm, not draining)."""
+        return self.health(READINESS_SERVICE, timeout_s) == "SERVING"
+
+    def model_info(self, timeout_s: float | None = None) -> dict[str, Any]:
+        """GetModelInfo as a dict (model id, variant, input size, limits, full info)."""
+        try:
+            reply = self._stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=timeout_s or self.timeout_s)
+        except grpc.RpcError as err:
+            raise error_from_rpc(err) from None
+        return json_format.MessageToDict(reply, preserving_proto_field_name=True)
+
+    # ----------------------------------------------------------------- detect
+    def detect(
+        self,
+        rgb: ImageLike,
+        depth: ImageLike,
+        intrinsics: Any,
+        *,
+        depth_scale: float = 0.001,
+        timeout_s: float | None = None,
+        request_id: str = "",
+        frame_id: str = "",
+        stamp: float = 0.0,
+        workspace_mask: Any = None,
+        object_mask: Any = None,
+        **options: Any,
+    ) -> DetectResult:
+        """Detect grasps in one frame (same arguments and errors as ``GraspClient.detect``)."""
+        request = build_request(
+            rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
+            stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
+        )  # fmt: skip
+        return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
+                               timeout_s or self.timeout_s)  # fmt: skip
+
+    def detect_request(self, request: pb.DetectRequest, timeout_s: float | None = None) -> DetectResult:
+        """Send a prepared DetectRequest (e.g. to reuse one message in a benchmark)."""
+        return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
+                               timeout_s or self.timeout_s)  # fmt: skip
+
+    def _detect(self, request: pb.DetectRequest, remaining_s: float | None) -> DetectResult:
+        try:
+            return result_from_proto(self._stub.Detect(request, timeout=remaining_s))
+        except grpc.RpcError as err:
+            raise error_from_rpc(err) from None
+
+    def stream(
+        self, frames: Iterable[Frame | Mapping[str, Any] | pb.DetectRequest], timeout_s: float | None = None
+    ) -> Iterator[DetectResult]:
+        """Stream frames and yield one result per processed frame (the camera-process path).
+
+        Frames the server could not get to before a newer one arrived are skipped (latest frame wins);
+        their ids appear in the next result's ``dropped_request_ids``. A frame that fails yields a result
+        with ``.error`` set and the stream goes on. Frames without a ``request_id`` are numbered "0", "1", ...
+
+        Args:
+            frames: ``Frame`` objects, mappings with the same keys, or prepared ``DetectRequest`` messages.
+            timeout_s: deadline of the whole stream (default: none).
+        """
+        counter = itertools.count()
+
+        def requests() -> Iterator[pb.DetectRequest]:
+            for frame in frames:
+                number = str(next(counter))
+                if isinstance(frame, pb.DetectRequest):
+                    if not frame.request_id:
+                        frame.request_id = number
+                    yield frame
+                    continue
+                f = frame if isinstance(frame, Frame) else Frame(**frame)
+                yield build_request(
+                    f.rgb, f.depth, f.intrinsics, depth_scale=f.depth_scale, request_id=f.request_id or number,
+                    frame_id=f.frame_id, stamp=f.stamp, **f.options,
+                )  # fmt: skip
+
+        try:
+            for msg in self._stub.DetectStream(requests(), timeout=timeout_s):
+                yield result_from_proto(msg)
+        except grpc.RpcError as err:
+            raise error_from_rpc(err) from None

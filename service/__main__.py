@@ -1,0 +1,170 @@
+"""``e3grasp serve``: settings → one detector + one batcher → REST (uvicorn) and gRPC in one event loop.
+
+Start-up order: load weights (missing/corrupt → exit code 3 with a clear message, before binding any
+port) → bind both servers (liveness answers from here on) → warm up every batch size in the inference
+thread → ready (``/readyz`` 200, gRPC readiness SERVING). SIGTERM/SIGINT: readiness and gRPC health go
+NOT_SERVING, both servers stop accepting, in-flight requests finish (up to ``drain_timeout_s``), then
+the batcher stops and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+from pydantic import ValidationError
+
+from service.config import ServiceSettings, parse_settings
+
+log = logging.getLogger("e3grasp.serve")
+
+EXIT_BAD_SETTINGS = 2
+EXIT_BAD_WEIGHTS = 3
+EXIT_BIND_FAILED = 4
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per log line (ts, level, logger, msg), for log shippers."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        entry: dict[str, Any] = {
+            "ts": round(record.created, 3),
+            "level": record.levelname.lower(),
+            "logger": record.name,
+            "msg": record.getMessage(),
+        }
+        if record.exc_info:
+            entry["exc"] = self.formatException(record.exc_info)
+        return json.dumps(entry)
+
+
+def configure_logging(level: str) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter())
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+    for name in ("uvicorn", "uvicorn.error", "uvicorn.access"):
+        logging.getLogger(name).handlers[:] = []
+        logging.getLogger(name).propagate = True
+
+
+class WeightsLoadError(RuntimeError):
+    """The detector could not be built from the configured weights."""
+
+
+def load_detector(settings: ServiceSettings) -> Any:
+    """Build the detector the settings ask for.
+
+    Raises:
+        WeightsLoadError: missing, corrupt or mismatched weights, or an unavailable device.
+    """
+    import torch
+
+    from model.detector import GraspDetector
+    from model.weights import WeightsError
+
+    torch.set_num_threads(settings.num_threads)
+    try:
+        if settings.random_init:
+            return GraspDetector.random_init(
+                settings.variant, settings.seed, settings.device, input_size=settings.input_size or (640, 360)
+            )
+        if settings.weights is not None and not Path(settings.weights).is_file():
+            raise WeightsLoadError(f"weights file {settings.weights!r} does not exist or is not a file")
+        return GraspDetector.from_weights(settings.weights, device=settings.device, input_size=settings.input_size)
+    except (WeightsError, OSError, ValueError, KeyError) as err:
+        raise WeightsLoadError(str(err)) from err
+
+
+class _Uvicorn(uvicorn.Server):
+    """uvicorn without its own signal handling: the process-level drain below owns SIGTERM."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+async def serve(settings: ServiceSettings, detector: Any) -> int:
+    """Run both servers until SIGTERM/SIGINT, then drain. Returns the exit code."""
+    from service.core import GraspService
+    from service.grpc.server import GrpcServer
+    from service.rest.app import create_app
+
+    service = GraspService(detector, settings)
+    grpc_server = GrpcServer(service, settings)
+    http = _Uvicorn(
+        uvicorn.Config(
+            create_app(service),
+            host=settings.host,
+            port=settings.http_port,
+            lifespan="off",
+            access_log=False,
+            log_config=None,
+            timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s)),
+        )
+    )
+    try:
+        await grpc_server.start()
+    except (OSError, RuntimeError) as err:
+        log.error("cannot bind gRPC port %s: %s", settings.grpc_port, err)
+        return EXIT_BIND_FAILED
+    http_task = asyncio.create_task(http.serve(), name="uvicorn")
+    while not http.started:
+        if http_task.done():
+            log.error("cannot start the HTTP server on port %s", settings.http_port)
+            await grpc_server.drain(0)
+            return EXIT_BIND_FAILED
+        await asyncio.sleep(0.02)
+    log.info("listening: http %s:%s, grpc %s", settings.host, settings.http_port, grpc_server.address)
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+
+    await service.start()  # warm-up runs in the inference thread; /livez and health answer meanwhile
+    await grpc_server.set_ready()
+    log.info("ready: model %s, batch <= %d, delay %.1f ms", service.model_id, settings.max_batch_size,
+             settings.max_delay_ms)  # fmt: skip
+
+    stopper = asyncio.create_task(stop.wait())
+    await asyncio.wait({stopper, http_task}, return_when=asyncio.FIRST_COMPLETED)
+    started = time.monotonic()
+    log.info("draining: not ready; finishing in-flight requests (up to %.0f s)", settings.drain_timeout_s)
+    service.begin_drain()
+    http.should_exit = True
+    await asyncio.gather(grpc_server.drain(settings.drain_timeout_s), http_task, return_exceptions=True)
+    await service.stop()
+    stopper.cancel()
+    log.info("stopped after %.2f s of draining", time.monotonic() - started)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``e3grasp serve``; returns the process exit code."""
+    try:
+        settings = parse_settings(argv)
+    except ValidationError as err:
+        sys.stderr.write(f"e3grasp serve: invalid settings: {err}\n")
+        return EXIT_BAD_SETTINGS
+    configure_logging(settings.log_level)
+    try:
+        detector = load_detector(settings)
+    except WeightsLoadError as err:
+        sys.stderr.write(f"e3grasp serve: cannot load weights: {err}\n")
+        return EXIT_BAD_WEIGHTS
+    return asyncio.run(serve(settings, detector))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

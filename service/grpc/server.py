@@ -1,0 +1,55 @@
+"""Build and start the grpc.aio server: GraspDetection + grpc.health.v1, message limits raised.
+
+Health: service ``""`` = liveness (SERVING while the process runs), ``e3grasp.v1.GraspDetection`` =
+readiness (SERVING after warm-up, NOT_SERVING while warming up or draining), as sglang splits them.
+"""
+
+from __future__ import annotations
+
+import grpc
+from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_health.v1.health import aio as health_aio
+
+from service.config import ServiceSettings
+from service.core import GraspService
+from service.grpc.servicer import GraspDetectionServicer
+
+READINESS_SERVICE = "e3grasp.v1.GraspDetection"
+
+
+class GrpcServer:
+    """The gRPC half of the process; ``start`` binds, ``set_ready``/``drain`` drive health."""
+
+    def __init__(self, service: GraspService, settings: ServiceSettings) -> None:
+        limit = settings.max_request_bytes
+        self.server = grpc.aio.server(
+            options=[
+                ("grpc.max_receive_message_length", limit),
+                ("grpc.max_send_message_length", limit),
+                ("grpc.so_reuseport", 0),  # a busy port must fail the bind, not be shared silently
+            ]
+        )
+        pb_grpc.add_GraspDetectionServicer_to_server(GraspDetectionServicer(service), self.server)
+        self.health = health_aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        self.address = f"{settings.host}:{settings.grpc_port}"
+        self.port = 0
+
+    async def start(self) -> int:
+        """Bind and start; liveness SERVING, readiness NOT_SERVING. Returns the bound port."""
+        self.port = self.server.add_insecure_port(self.address)
+        if not self.port:
+            raise OSError(f"cannot bind gRPC to {self.address}")
+        await self.health.set("", health_pb2.HealthCheckResponse.SERVING)
+        await self.health.set(READINESS_SERVICE, health_pb2.HealthCheckResponse.NOT_SERVING)
+        await self.server.start()
+        return self.port
+
+    async def set_ready(self) -> None:
+        await self.health.set(READINESS_SERVICE, health_pb2.HealthCheckResponse.SERVING)
+
+    async def drain(self, grace_s: float) -> None:
+        """Every health service NOT_SERVING, refuse new RPCs, let in-flight ones finish within ``grace_s``."""
+        await self.health.enter_graceful_shutdown()
+        await self.server.stop(grace_s)

@@ -1,0 +1,116 @@
+"""``e3grasp.v1.GraspDetection``: Detect, DetectStream (latest frame wins) and GetModelInfo."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator
+
+import grpc
+from e3grasp_client._proto import grasp_pb2 as pb
+from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+
+from service.core import GraspService
+from service.errors import ServiceError
+from service.grpc.convert import error_to_proto, frame_from_proto, outcome_to_proto, status_for, to_struct
+
+
+class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
+    """Thin layer over :class:`GraspService`; every failure goes through ``convert.status_for``."""
+
+    def __init__(self, service: GraspService) -> None:
+        self.service = service
+
+    def _observe(self, rpc: str, code: grpc.StatusCode, started: float) -> None:
+        self.service.metrics.observe_request("grpc", rpc, code.name, time.perf_counter() - started)
+
+    async def Detect(self, request: pb.DetectRequest, context: grpc.aio.ServicerContext) -> pb.DetectResponse:
+        started = time.perf_counter()
+        try:
+            outcome = await self.service.detect(frame_from_proto(request), timeout_s=context.time_remaining())
+        except ServiceError as exc:
+            code, details, trailers = status_for(exc)
+            self._observe("Detect", code, started)
+            await context.abort(code, details, trailers)
+        self._observe("Detect", grpc.StatusCode.OK, started)
+        return outcome_to_proto(outcome, self.service.model_id)
+
+    async def DetectStream(
+        self, request_iterator: AsyncIterator[pb.DetectRequest], context: grpc.aio.ServicerContext
+    ) -> AsyncIterator[pb.DetectResponse]:
+        # Latest frame wins: the reader keeps at most one waiting frame; a newer one replaces it and the
+        # replaced id is reported in the next response. A slow consumer therefore never builds a queue.
+        waiting: list[pb.DetectRequest] = []
+        dropped: list[str] = []
+        wake = asyncio.Event()
+        finished = False
+
+        async def read() -> None:
+            nonlocal finished
+            try:
+                async for request in request_iterator:
+                    if waiting:
+                        dropped.append(waiting.pop().request_id)
+                        self.service.metrics.stream_dropped.inc()
+                    waiting.append(request)
+                    wake.set()
+            finally:
+                finished = True
+                wake.set()
+
+        reader = asyncio.ensure_future(read())
+        try:
+            while True:
+                if not waiting:
+                    if finished:
+                        break
+                    await wake.wait()
+                    wake.clear()
+                    continue
+                request = waiting.pop()
+                replaced, dropped[:] = list(dropped), []
+                response = await self._stream_one(request)
+                response.dropped_request_ids.extend(replaced)
+                yield response
+        finally:
+            reader.cancel()
+
+    async def _stream_one(self, request: pb.DetectRequest) -> pb.DetectResponse:
+        started = time.perf_counter()
+        try:
+            outcome = await self.service.detect(frame_from_proto(request))
+        except ServiceError as exc:
+            error = error_to_proto(exc)
+            self._observe("DetectStream", status_for(exc)[0], started)
+            return pb.DetectResponse(request_id=request.request_id, model_id=self.service.model_id, error=error)
+        self._observe("DetectStream", grpc.StatusCode.OK, started)
+        return outcome_to_proto(outcome, self.service.model_id)
+
+    async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
+        started = time.perf_counter()
+        info = self.service.info()
+        size = info.get("input_size") or (0, 0)
+        reply = pb.ModelInfo(
+            model_id=self.service.model_id,
+            variant=str(info.get("variant", "")),
+            input_width=int(size[0]),
+            input_height=int(size[1]),
+            max_batch_size=self.service.settings.max_batch_size,
+            max_request_bytes=self.service.settings.max_request_bytes,
+            info=to_struct(_jsonable(info)),
+        )
+        self._observe("GetModelInfo", grpc.StatusCode.OK, started)
+        return reply
+
+
+def _jsonable(value: object) -> object:
+    """Tuples → lists, numbers → float, so Struct accepts the info dict."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)):
+        return float(value)
+    return str(value)
