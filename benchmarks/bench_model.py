@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip
+    p.add_argument("--onnx-dir", default=None, help="with --backend onnx: reuse (or write) the exported graphs here")
     args = p.parse_args(argv)
     if args.backend == "onnx":
         from benchmarks.bench_onnx import main as bench_onnx_main
