@@ -135,3 +135,25 @@ def test_detect_cli_writes_an_overlay_for_a_real_frame(tmp_path: Path) -> None:
     source = cv2.imread(str(frame / "color.png"), cv2.IMREAD_COLOR)
     assert np.any(image != source)  # the heatmap is always blended in with --overlay
     assert len(json.loads(out_json.read_text())["grasps"]) <= 5
+
+
+@pytest.mark.parametrize("png_filter", ["NONE", "SUB", "UP", "AVG", "PAETH"])
+def test_numpy_png_reader_matches_opencv_for_every_row_filter(png_filter: str) -> None:
+    rng = np.random.default_rng(5)
+    rgb = np.clip(rng.normal(128, 40, (37, 53, 3)), 0, 255).astype(np.uint8)
+    flag = getattr(cv2, f"IMWRITE_PNG_FILTER_{png_filter}")
+    for image, expected in ((rgb[..., ::-1], rgb), (rgb[..., 0], np.repeat(rgb[..., :1], 3, axis=2))):
+        ok, data = cv2.imencode(".png", np.ascontiguousarray(image), [cv2.IMWRITE_PNG_FILTER, flag])
+        assert ok
+        np.testing.assert_array_equal(core._decode_png_8bit(data.tobytes()), expected)
+    with pytest.raises(ValueError, match="^rgb"):
+        core._decode_png_8bit(b"\x89PNG\r\n\x1a\n broken")
+
+
+def test_write_overlay_from_png_bytes(tmp_path: Path) -> None:
+    ok, data = cv2.imencode(".png", _grey())
+    g = Grasps([0.9], [0.08], [[0.0, 0.0, 0.5]], [SIDE_VIEW], depths=0.03)
+    drawn = core.write_overlay(tmp_path / "o.png", data.tobytes(), g, {"fx": 500, "fy": 500, "cx": 320, "cy": 240})
+    on_disk = cv2.cvtColor(cv2.imread(str(tmp_path / "o.png")), cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(on_disk, drawn)
+    assert _changed(_grey(), drawn)[200, 305:346].all()

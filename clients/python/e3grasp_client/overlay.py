@@ -34,11 +34,13 @@ __all__ = [
     "STEM_LENGTH",
     "SEGMENT_NAMES",
     "colorize",
+    "decode_image",
     "draw_grasps",
     "encode_png",
     "gripper_segments",
     "project_points",
     "score_colors",
+    "write_overlay",
 ]
 
 PALM_BACK = 0.02  # m: the palm sits this far behind the grasp point (GraspNet's box gripper)
@@ -351,3 +353,104 @@ def encode_png(rgb: np.ndarray, compression: int = 1, backend: str = "auto") -> 
         + _png_chunk(b"IDAT", zlib.compress(raw, compression))
         + _png_chunk(b"IEND", b"")
     )
+
+
+def _unfilter_row(kind: int, row: bytearray, prior: bytes | bytearray, bpp: int) -> None:
+    """Undo one PNG scanline filter in place (RFC 2083 §6); Average and Paeth need the left neighbour."""
+    n = len(row)
+    if kind == 1:
+        for x in range(bpp, n):
+            row[x] = (row[x] + row[x - bpp]) & 0xFF
+    elif kind == 2:
+        for x in range(n):
+            row[x] = (row[x] + prior[x]) & 0xFF
+    elif kind == 3:
+        for x in range(n):
+            left = row[x - bpp] if x >= bpp else 0
+            row[x] = (row[x] + ((left + prior[x]) >> 1)) & 0xFF
+    elif kind == 4:
+        for x in range(n):
+            a = row[x - bpp] if x >= bpp else 0
+            b = prior[x]
+            c = prior[x - bpp] if x >= bpp else 0
+            p = a + b - c
+            pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+            row[x] = (row[x] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 0xFF
+    elif kind != 0:
+        raise ValueError(f"rgb: PNG row filter {kind} is not valid")
+
+
+def _decode_png_8bit(data: bytes) -> np.ndarray:
+    """Minimal decoder for 8-bit, non-interlaced grey/RGB/RGBA PNGs (the fallback when cv2 is absent)."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError("rgb: not a PNG file")
+    pos, header, idat = 8, b"", []
+    while pos + 8 <= len(data):
+        (length,), kind = struct.unpack(">I", data[pos : pos + 4]), data[pos + 4 : pos + 8]
+        chunk = data[pos + 8 : pos + 8 + length]
+        pos += 12 + length
+        if kind == b"IHDR":
+            header = chunk
+        elif kind == b"IDAT":
+            idat.append(chunk)
+        elif kind == b"IEND":
+            break
+    if len(header) != 13:
+        raise ValueError("rgb: PNG without a valid IHDR chunk")
+    width, height, bit_depth, color_type, _, _, interlace = struct.unpack(">IIBBBBB", header)
+    channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(color_type)
+    if bit_depth != 8 or channels is None or interlace:
+        raise ValueError(
+            "rgb: without OpenCV only 8-bit non-interlaced PNGs can be read; install opencv-python-headless"
+        )
+    stride = width * channels
+    try:
+        raw = zlib.decompress(b"".join(idat))
+    except zlib.error as err:
+        raise ValueError(f"rgb: corrupt PNG data: {err}") from None
+    if len(raw) != height * (stride + 1):
+        raise ValueError("rgb: PNG data does not match its header")
+    pixels = bytearray(height * stride)
+    prior: bytes | bytearray = bytes(stride)
+    for y in range(height):
+        start = y * (stride + 1)
+        row = bytearray(raw[start + 1 : start + 1 + stride])
+        _unfilter_row(raw[start], row, prior, channels)
+        pixels[y * stride : (y + 1) * stride] = row
+        prior = row
+    image = np.frombuffer(bytes(pixels), np.uint8).reshape(height, width, channels)
+    if channels in (1, 2):
+        return np.repeat(image[..., :1], 3, axis=2)
+    return image[..., :3].copy()
+
+
+def decode_image(data: bytes) -> np.ndarray:
+    """PNG/JPEG bytes → (H, W, 3) uint8 RGB.
+
+    Uses cv2 when installed, else a pure-Python reader for 8-bit PNGs (slow, seconds at 640×480, but it
+    keeps the client free of compiled image libraries).
+    """
+    try:
+        import cv2
+    except ImportError:
+        if data[:3] == b"\xff\xd8\xff":
+            raise ValueError("rgb: reading JPEG needs opencv-python-headless") from None
+        return _decode_png_8bit(data)
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("rgb: not a readable PNG/JPEG image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def write_overlay(
+    path: Any, rgb: np.ndarray | bytes, grasps: Grasps, intrinsics: Any, top_k: int | None = 20, **style: Any
+) -> np.ndarray:
+    """Draw ``grasps`` on ``rgb`` (an array or PNG/JPEG bytes) and write the PNG to ``path``; returns the image.
+
+    The one-liner behind ``--overlay out.png`` in the CLIs: ``write_overlay(out, rgb_bytes, result.grasps, K)``.
+    """
+    image = decode_image(rgb) if isinstance(rgb, (bytes, bytearray, memoryview)) else np.asarray(rgb)
+    drawn = draw_grasps(image, grasps, intrinsics, top_k=top_k, **style)
+    with open(path, "wb") as fh:
+        fh.write(encode_png(drawn))
+    return drawn
