@@ -167,33 +167,48 @@ def colorize(heatmap: np.ndarray) -> np.ndarray:
     return _HEAT_LUT[_heat_index(heatmap)]
 
 
-def _blend(image: np.ndarray, rows: slice, cols: slice, coverage: np.ndarray, color: np.ndarray) -> None:
-    patch = image[rows, cols].astype(np.float64)
-    alpha = coverage[..., None]
-    image[rows, cols] = np.round(patch * (1.0 - alpha) + color * alpha).astype(np.uint8)
-
-
-def _draw_segment(image: np.ndarray, p0: np.ndarray, p1: np.ndarray, thickness: float, color: np.ndarray) -> None:
-    """Anti-aliased thick line: coverage falls from 1 to 0 over the last pixel of the half-thickness."""
-    h, w = image.shape[:2]
-    r = thickness / 2.0
-    u0, u1 = sorted((p0[0], p1[0]))
-    v0, v1 = sorted((p0[1], p1[1]))
-    c0, c1 = max(int(np.floor(u0 - r - 1)), 0), min(int(np.ceil(u1 + r + 1)) + 1, w)
-    r0, r1 = max(int(np.floor(v0 - r - 1)), 0), min(int(np.ceil(v1 + r + 1)) + 1, h)
-    if c0 >= c1 or r0 >= r1:
-        return
-    vv, uu = np.mgrid[r0:r1, c0:c1]
+def _segment_distance(uu: np.ndarray, vv: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Distance from each pixel centre (uu, vv) to the segment p0–p1."""
     d = p1 - p0
     length2 = float(d @ d)
     if length2 < 1e-12:
-        s = np.zeros_like(uu, dtype=np.float64)
-    else:
-        s = np.clip(((uu - p0[0]) * d[0] + (vv - p0[1]) * d[1]) / length2, 0.0, 1.0)
-    dist = np.hypot(uu - (p0[0] + s * d[0]), vv - (p0[1] + s * d[1]))
-    coverage = np.clip(r + 0.5 - dist, 0.0, 1.0)
-    if coverage.any():
-        _blend(image, slice(r0, r1), slice(c0, c1), coverage, color)
+        return np.hypot(uu - p0[0], vv - p0[1])
+    s = np.clip(((uu - p0[0]) * d[0] + (vv - p0[1]) * d[1]) / length2, 0.0, 1.0)
+    return np.hypot(uu - (p0[0] + s * d[0]), vv - (p0[1] + s * d[1]))
+
+
+def _draw_outline(
+    image: np.ndarray, segments: list[tuple[np.ndarray, np.ndarray]], thickness: float, color: np.ndarray
+) -> None:
+    """One gripper: anti-aliased thick lines over a 1-px dark halo, from one distance field.
+
+    Coverage falls from 1 to 0 over the last pixel of each half-width; drawing the whole outline from
+    the minimum distance to its segments keeps the joints clean (no halo notches) and rasterises once.
+    """
+    h, w = image.shape[:2]
+    halo_r, line_r = thickness / 2.0 + 1.0, thickness / 2.0
+    points = np.array([p for segment in segments for p in segment])
+    c0, c1 = (
+        max(int(np.floor(points[:, 0].min() - halo_r - 1)), 0),
+        min(int(np.ceil(points[:, 0].max() + halo_r + 1)) + 1, w),
+    )
+    r0, r1 = (
+        max(int(np.floor(points[:, 1].min() - halo_r - 1)), 0),
+        min(int(np.ceil(points[:, 1].max() + halo_r + 1)) + 1, h),
+    )
+    if c0 >= c1 or r0 >= r1:
+        return
+    vv, uu = np.mgrid[r0:r1, c0:c1].astype(np.float32)
+    dist = np.full(uu.shape, np.inf, np.float32)
+    for p0, p1 in segments:
+        dist = np.minimum(dist, _segment_distance(uu, vv, p0.astype(np.float32), p1.astype(np.float32)))
+    if not (dist < halo_r + 0.5).any():
+        return
+    patch = image[r0:r1, c0:c1].astype(np.float32)
+    for radius, layer_color in ((halo_r, np.zeros(3, np.float32)), (line_r, color.astype(np.float32))):
+        alpha = np.clip(radius + 0.5 - dist, 0.0, 1.0)[..., None]
+        patch = patch * (1.0 - alpha) + layer_color * alpha
+    image[r0:r1, c0:c1] = (patch + 0.5).astype(np.uint8)
 
 
 def _clip_segment(
@@ -298,16 +313,13 @@ def draw_grasps(
     uv, valid = project_points(segments, intrinsics)
     centers, center_valid = project_points(chosen.translations, intrinsics)
     colors = score_colors(chosen.scores, score_range).astype(np.float64)
-    halo = np.zeros(3)
     margin = 4.0 * thickness
     for rank in range(len(chosen) - 1, -1, -1):  # worst first, so the best ends up on top
         if not valid[rank].all():
             continue  # some of the gripper is behind the camera: skip rather than draw nonsense
-        clipped = [_clip_segment(a, b, w, h, margin) for a, b in uv[rank]]
-        for layer_color, layer_width in ((halo, thickness + 2.0), (colors[rank], thickness)):
-            for seg in clipped:
-                if seg is not None:
-                    _draw_segment(out, seg[0], seg[1], layer_width, layer_color)
+        clipped = [seg for a, b in uv[rank] if (seg := _clip_segment(a, b, w, h, margin)) is not None]
+        if clipped:
+            _draw_outline(out, clipped, thickness, colors[rank])
         if labels and center_valid[rank]:
             cu, cv = centers[rank]
             if -margin <= cu < w + margin and -margin <= cv < h + margin:
