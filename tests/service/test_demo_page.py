@@ -241,3 +241,23 @@ def test_samples_listing_and_files(server: str) -> None:
     page = httpx.get(f"{server}/", timeout=10)
     assert page.status_code == 200 and "/demo/demo.js" in page.text
     assert "://" not in page.text  # no CDN: every asset comes from this server
+
+
+def test_upload_with_an_intrinsics_file_detects(server: str, browser, tmp_path: Path) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    write_synthetic_sample(tmp_path / "frame")
+    _open_page(browser, server)
+    browser.find_element(By.ID, "source-upload").click()
+    browser.find_element(By.ID, "rgb-file").send_keys(str(tmp_path / "frame" / "rgb.png"))
+    browser.find_element(By.ID, "depth-file").send_keys(str(tmp_path / "frame" / "depth.png"))
+    browser.find_element(By.ID, "intrinsics-file").send_keys(str(tmp_path / "frame" / "intrinsics.json"))
+    WebDriverWait(browser, 10).until(lambda d: d.find_element(By.ID, "fx").get_attribute("value") == "300")
+    assert browser.find_element(By.ID, "depth-scale").get_attribute("value") == "0.001"
+    browser.find_element(By.ID, "collision").click()
+    browser.find_element(By.ID, "detect").click()
+    overlay = browser.find_element(By.ID, "overlay")
+    WebDriverWait(browser, 60).until(lambda d: overlay.get_attribute("data-request-id"))
+    assert browser.execute_script("return arguments[0].naturalWidth", overlay) == 320
+    assert browser.find_element(By.ID, "error").get_attribute("hidden") is not None
