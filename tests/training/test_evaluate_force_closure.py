@@ -66,7 +66,7 @@ def test_cylinder_chords_match_the_contact_angle() -> None:
     # Side grasps: approach +y, closing +x; the jaw line at y = e is a chord whose contacts see the
     # surface normal at asin(e / R) from the line.
     rotation = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # x_g = +y, y_g = +x
-    offsets = np.array([0.0, 0.004, 0.012, 0.018, 0.022])
+    offsets = np.array([0.0, 0.003, 0.0134, 0.0172, 0.0201])  # tan(angle) mid-way in the μ bins
     n = len(offsets)
     grasps = Grasps(
         np.ones(n),
@@ -76,10 +76,10 @@ def test_cylinder_chords_match_the_contact_angle() -> None:
         depths=0.02,
     )
     contacts = find_contacts(points, normals, grasps, contact_radius=0.0015)
-    np.testing.assert_allclose(contacts.angles, np.arcsin(offsets / radius), atol=0.03)
+    np.testing.assert_allclose(contacts.angles, np.arcsin(offsets / radius), atol=0.01)
     expected = quality_from_angles(np.arcsin(offsets / radius))
     assert force_closure_quality(points, normals, grasps, contact_radius=0.0015).tolist() == expected.tolist()
-    assert expected.tolist() == [0.2, 0.2, 0.6, 0.8, 1.2]
+    assert expected.tolist() == [0.2, 0.2, 0.6, 0.8, 1.0]
 
 
 def test_quality_from_angles_grid_edges() -> None:

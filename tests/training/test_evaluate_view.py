@@ -159,5 +159,5 @@ def test_contact_radius_grows_with_sparse_models() -> None:
 
     dense, _ = box_surface((0.04, 0.06, 0.1), spacing=0.001)
     sparse, _ = box_surface((0.04, 0.06, 0.1), spacing=0.01)
-    assert contact_radius_for(dense) == 0.003
+    assert contact_radius_for(dense) == 0.0015
     assert contact_radius_for(sparse) == pytest.approx(0.0075, rel=0.05)

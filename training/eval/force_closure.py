@@ -15,9 +15,13 @@ Definition (graspnetAPI 1.2.11's vendored dex-net, read for facts only; see
 
 Our object models are surface points with normals, not dex-net's signed distance fields: a jaw's
 contact is the extreme point, along its marching direction, of the surface points within
-``contact_radius`` of the closing line, and its normal is the mean normal of the surface points
-within ``contact_radius`` of that contact. Like dex-net's 1.5-cell plane fit, this smooths normals
-within about one radius of an edge.
+``contact_radius`` of the closing line (1.5 mm, dex-net's surface threshold for its 2 mm SDF cells);
+its normal comes from the points near that depth that lie closest to the line (the extreme point
+itself sits off the line on curved surfaces, which would bias the angle low).
+Crosschecked against graspnetAPI 1.2.11 on a box (scripts/crosscheck_graspnetapi.py, 2 × 428
+grasps): the same quality for 98.1–98.6 % of grasps and the same collision/empty verdict for all;
+the rest are jaw lines passing within about a millimetre of an edge. Against the exact box answer
+ours agrees for 99.3 %, graspnetAPI for 98.1–99.1 %.
 """
 
 from __future__ import annotations
@@ -69,24 +73,31 @@ def _validated_model(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarra
 
 
 def _jaw_contact(
-    s: np.ndarray, normals: np.ndarray, axis: np.ndarray, side: float, radius: float
+    s: np.ndarray, perpendicular: np.ndarray, normals: np.ndarray, axis: np.ndarray, side: float, radius: float
 ) -> tuple[float, np.ndarray] | None:
-    """Contact of the jaw on ``side`` (−1: starts at −w/2 moving +b; +1: starts at +w/2 moving −b)."""
+    """Contact of the jaw on ``side`` (−1: starts at −w/2 moving +b; +1: starts at +w/2 moving −b).
+
+    The contact lies at the first surface point met along the line; its normal is taken from the
+    surface points near that depth (within the radius along the line) that lie closest to the line,
+    which on curved surfaces avoids the bias of the extreme point itself (it sits off the line,
+    where the surface bulges towards the jaw).
+    """
     if len(s) == 0:
         return None
     extreme = float(s.min() if side < 0 else s.max())
     near = np.abs(s - extreme) <= radius
     # A jaw moving along −side·b meets surfaces whose outward normal points back at it (side·b).
     facing = near & (normals @ axis * side >= 0.0)
-    chosen = normals[facing if facing.any() else near]
-    mean = chosen.mean(axis=0)
+    pool = np.flatnonzero(facing if facing.any() else near)
+    closest = pool[perpendicular[pool] <= perpendicular[pool].min() + 0.25 * radius]
+    mean = normals[closest].mean(axis=0)
     norm = float(np.linalg.norm(mean))
     if norm < 1e-6:
         return None
     return extreme, mean / norm
 
 
-def find_contacts(points: np.ndarray, normals: np.ndarray, grasps: Grasps, contact_radius: float = 0.003) -> Contacts:
+def find_contacts(points: np.ndarray, normals: np.ndarray, grasps: Grasps, contact_radius: float = 0.0015) -> Contacts:
     """Find the two jaw contacts of each grasp on one object's surface.
 
     Args:
@@ -117,13 +128,15 @@ def find_contacts(points: np.ndarray, normals: np.ndarray, grasps: Grasps, conta
         # Only points within reach of the jaws' sweep, within the radius of the line.
         reach = np.abs(s) <= half_w + contact_radius
         perpendicular = offsets[reach] - s[reach, None] * closing[i]
-        on_line = np.einsum("ij,ij->i", perpendicular, perpendicular) <= contact_radius**2
-        s_line = s[reach][on_line]
-        n_line = nrm[reach][on_line]
+        distance = np.sqrt(np.einsum("ij,ij->i", perpendicular, perpendicular))
+        on_line = distance <= contact_radius
+        s_line, d_line, n_line = s[reach][on_line], distance[on_line], nrm[reach][on_line]
         left_side = (s_line >= -half_w) & (s_line <= 0.0)
         right_side = (s_line >= 0.0) & (s_line <= half_w)
-        left = _jaw_contact(s_line[left_side], n_line[left_side], closing[i], -1.0, contact_radius)
-        right = _jaw_contact(s_line[right_side], n_line[right_side], closing[i], 1.0, contact_radius)
+        left = _jaw_contact(s_line[left_side], d_line[left_side], n_line[left_side], closing[i], -1.0, contact_radius)
+        right = _jaw_contact(
+            s_line[right_side], d_line[right_side], n_line[right_side], closing[i], 1.0, contact_radius
+        )
         if left is None or right is None or right[0] - left[0] < _MIN_CONTACT_SEPARATION:
             continue
         found[i] = True
@@ -152,7 +165,7 @@ def force_closure_quality(
     normals: np.ndarray,
     grasps: Grasps,
     mu_grid: Sequence[float] = MU_GRID,
-    contact_radius: float = 0.003,
+    contact_radius: float = 0.0015,
 ) -> np.ndarray:
     """graspnetAPI-style force-closure quality of each grasp on one object.
 

@@ -69,7 +69,7 @@ class EvalConfig:
     model_voxel: float = 0.008
     crop_margin: float = 0.05
     empty_threshold: int = 10
-    contact_radius: float = 0.003
+    contact_radius: float = 0.0015
     gripper: GripperGeometry = GRASPNET_EVAL_GRIPPER
 
 
@@ -142,8 +142,11 @@ class ViewResult:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def contact_radius_for(points: np.ndarray, minimum: float = 0.003, sample: int = 2000) -> float:
+def contact_radius_for(points: np.ndarray, minimum: float = 0.0015, sample: int = 2000) -> float:
     """A contact radius that a jaw line cannot slip through: max(minimum, 0.75 × point spacing).
+
+    The 1.5 mm default matches dex-net's surface threshold (r·√2/2 for its 2 mm SDF cells): a wider tube
+    picks contacts on edges the jaw line passes by.
 
     The spacing is the median nearest-neighbour distance of up to ``sample`` model points.
     """
