@@ -2,9 +2,11 @@
 
 Start-up order: load weights (missing/corrupt → exit code 3 with a clear message, before binding any
 port) → bind both servers (liveness answers from here on) → warm up every batch size in the inference
-thread → ready (``/readyz`` 200, gRPC readiness SERVING). SIGTERM/SIGINT: readiness and gRPC health go
-NOT_SERVING, both servers stop accepting, in-flight requests finish (up to ``drain_timeout_s``), then
-the batcher stops and the process exits 0.
+thread → ready (``/readyz`` 200, gRPC readiness SERVING).
+
+SIGTERM/SIGINT: readiness and gRPC health go NOT_SERVING (requests are still served for
+``shutdown_delay_s``, so load balancers can take the pod out first), then both servers stop accepting,
+in-flight requests finish (up to ``drain_timeout_s``), the batcher stops and the process exits 0.
 """
 
 from __future__ import annotations
@@ -142,6 +144,9 @@ async def serve(settings: ServiceSettings, detector: Any) -> int:
     started = time.monotonic()
     log.info("draining: not ready; finishing in-flight requests (up to %.0f s)", settings.drain_timeout_s)
     service.begin_drain()
+    await grpc_server.mark_not_serving()
+    if settings.shutdown_delay_s:
+        await asyncio.sleep(settings.shutdown_delay_s)  # endpoints see not-ready before we stop accepting
     http.should_exit = True
     await asyncio.gather(grpc_server.drain(settings.drain_timeout_s), http_task, return_exceptions=True)
     await service.stop()

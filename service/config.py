@@ -49,6 +49,9 @@ class ServiceSettings(BaseSettings):
         4096 * 4096, ge=64, le=1 << 28, description="largest decoded image (guards PNG/JPEG bombs)"
     )
     drain_timeout_s: float = Field(30.0, ge=0, le=3600, description="SIGTERM: wait this long for in-flight work")
+    shutdown_delay_s: float = Field(
+        0.0, ge=0, le=600, description="SIGTERM: report not-ready but keep serving this long before draining"
+    )
     warmup: bool = Field(True, description="run a warm-up pass at each batch size before ready")
     debug_batch_delay_ms: float = Field(
         0.0, ge=0, le=60_000, description="sleep before each batch (drills/tests only; keep 0)"

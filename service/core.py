@@ -140,8 +140,10 @@ class GraspService:
             ServiceError: InvalidInput, PayloadTooLarge, Overloaded, DeadlineExceeded, NotReady.
         """
         received = time.monotonic()
-        if not self.ready:
-            raise NotReady("server is draining" if self.draining else "server is warming up")
+        # While draining (not ready) requests are still served until the servers stop accepting;
+        # the batcher refuses once it is closed.
+        if not self.warm:
+            raise NotReady("server is warming up")
         deadline_s = timeout_s or raw.timeout_s or self.settings.request_timeout_ms / 1000.0
         if raw.needs_codec:
             decoded = await asyncio.to_thread(decode_frame, raw, max_pixels=self.settings.max_image_pixels)

@@ -49,7 +49,11 @@ class GrpcServer:
     async def set_ready(self) -> None:
         await self.health.set(READINESS_SERVICE, health_pb2.HealthCheckResponse.SERVING)
 
+    async def mark_not_serving(self) -> None:
+        """Every health service NOT_SERVING (load balancers stop sending); RPCs are still accepted."""
+        await self.health.enter_graceful_shutdown()
+
     async def drain(self, grace_s: float) -> None:
-        """Every health service NOT_SERVING, refuse new RPCs, let in-flight ones finish within ``grace_s``."""
+        """Health NOT_SERVING, refuse new RPCs, let in-flight ones finish within ``grace_s``."""
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace_s)

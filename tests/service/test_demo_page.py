@@ -184,7 +184,7 @@ def test_broken_upload_shows_an_error_on_the_page(server: str, browser, tmp_path
     browser.find_element(By.ID, "detect").click()
     error = browser.find_element(By.ID, "error")
     WebDriverWait(browser, 60).until(lambda d: error.is_displayed())
-    assert error.text.startswith("rgb"), error.text
+    assert error.text.startswith("rgb: ") and "rgb: rgb:" not in error.text, error.text
     _screenshot(browser, "demo_page_error.png")
     # A missing file is caught before anything is sent.
     browser.refresh()

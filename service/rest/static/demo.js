@@ -69,7 +69,8 @@ async function errorText(response) {
     // not JSON: fall through to the status line
   }
   if (body && body.error) {
-    return (body.error.field ? `${body.error.field}: ` : "") + body.error.message;
+    const { field, message } = body.error;
+    return field && !message.startsWith(`${field}:`) ? `${field}: ${message}` : message;
   }
   if (body && body.detail) return typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail);
   return `HTTP ${response.status} ${response.statusText}`;
