@@ -141,3 +141,22 @@ def test_errors_name_the_file(written, tmp_path) -> None:
     # A hidden temporary (unfinished) scene directory is not a scene.
     (copy / "scenes" / ".tmp_scene_0008_123").mkdir()
     assert ds.scene_ids() == [7]
+
+
+def test_large_object_ids_keep_16_bit_labels(tmp_path) -> None:
+    rng = np.random.default_rng(1)
+    labels = [rng.integers(0, 302, (H, W)).astype(np.int32)]
+    record = SceneRecord(
+        scene_id=3,
+        object_ids=[300],
+        object_poses=_pose(rng, 0.03)[None],
+        camera_poses=look_at([0.3, 0.1, 0.4], [0, 0, 0])[None],
+        intrinsic_matrix=intrinsic_matrix(realsense_intrinsics(W, H)),
+        rgb=[np.zeros((H, W, 3), np.uint8)],
+        depth=[np.zeros((H, W), np.uint16)],
+        label=labels,
+        collision=[np.zeros((0, 12, 4), bool)],
+    )
+    write_scene(tmp_path, record)
+    view = GraspNetLayout(tmp_path).load_view(3, 0)
+    assert np.array_equal(view.segmentation, labels[0])  # no uint8 wrap-around

@@ -168,7 +168,7 @@ class SceneGenerator:
                 depth_m = add_depth_noise(view.depth_m, rng) if cfg.noise else view.depth_m
                 rgb.append(view.rgb)
                 depth.append(np.clip(np.round(depth_m * FACTOR_DEPTH), 0, 65535).astype(np.uint16))
-                label.append(view.segmentation.astype(np.uint8))
+                label.append(view.segmentation)
             times["render"] = time.perf_counter() - t
         t = time.perf_counter()
         labels = [self.labels(i) for i in object_ids]

@@ -6,7 +6,7 @@
     <root>/scenes/scene_XXXX/e3grasp_scene.json          ours only: split, seed, size, generator version
     <root>/scenes/scene_XXXX/<camera>/rgb/VVVV.png       8-bit RGB
     <root>/scenes/scene_XXXX/<camera>/depth/VVVV.png     16-bit depth in mm (factor_depth 1000)
-    <root>/scenes/scene_XXXX/<camera>/label/VVVV.png     8-bit, 0 = table/background, object id + 1
+    <root>/scenes/scene_XXXX/<camera>/label/VVVV.png     8-bit (16-bit if an id > 254), 0 = background, id + 1
     <root>/scenes/scene_XXXX/<camera>/meta/VVVV.mat      poses (3,4,K) object→camera, intrinsic_matrix,
                                                          factor_depth, cls_indexes (object id + 1)
     <root>/scenes/scene_XXXX/<camera>/annotations/VVVV.xml  object poses (GraspNet's xml schema)
@@ -55,7 +55,7 @@ class SceneRecord:
     intrinsic_matrix: np.ndarray  # (3, 3)
     rgb: list[np.ndarray]  # V × (H, W, 3) uint8
     depth: list[np.ndarray]  # V × (H, W) uint16, mm
-    label: list[np.ndarray]  # V × (H, W) uint8
+    label: list[np.ndarray]  # V × (H, W) integer, 0 = background, object id + 1
     collision: list[np.ndarray]  # K × (P, A, D) bool
     info: dict = field(default_factory=dict)
 
@@ -105,11 +105,13 @@ def _write_scene_files(scene_dir: Path, record: SceneRecord, camera: str) -> Non
     np.save(cam_dir / "cam0_wrt_table.npy", cam0.astype(np.float64))
     np.save(cam_dir / "camera_poses.npy", (np.linalg.inv(cam0)[None] @ record.camera_poses).astype(np.float64))
     cls_indexes = np.asarray(record.object_ids, dtype=np.float64).reshape(1, -1) + 1
+    # GraspNet's label png is 8-bit (88 objects); object lists with ids above 254 need 16 bits, never a wrap.
+    label_dtype = np.uint8 if max(record.object_ids, default=0) + 1 <= 255 else np.uint16
     for v, camera_pose in enumerate(record.camera_poses):
         stem = f"{v:04d}"
         _imwrite(cam_dir / "rgb" / f"{stem}.png", np.ascontiguousarray(record.rgb[v][..., ::-1]))
         _imwrite(cam_dir / "depth" / f"{stem}.png", record.depth[v].astype(np.uint16))
-        _imwrite(cam_dir / "label" / f"{stem}.png", record.label[v].astype(np.uint8))
+        _imwrite(cam_dir / "label" / f"{stem}.png", record.label[v].astype(label_dtype))
         obj_to_cam = np.linalg.inv(camera_pose)[None] @ record.object_poses  # (K, 4, 4)
         scipy.io.savemat(
             cam_dir / "meta" / f"{stem}.mat",

@@ -14,7 +14,7 @@ import numpy as np
 
 from training.synth.objects import OBJECT_LIST, source_root
 
-NUM_RANDOM_URDFS = 200  # of the 1000 shipped: enough variety, keeps the one-off label cache small
+NUM_RANDOM_URDFS = 176  # of the 1000 shipped; 78 + 176 = 254 ids keep "id + 1" in the uint8 label png
 NOVEL_FRACTION = 0.2
 SPLIT_SEED = 20261212
 
