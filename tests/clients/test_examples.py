@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
 
+import cv2
 import httpx
 import numpy as np
 import pytest
@@ -137,3 +138,32 @@ def test_camera_stream_prints_per_frame_latency_over_grpc(server: tuple[str, str
     for line in results:
         assert line["latency_ms"] > 0 and line["grasps"] >= 0 and line["server_ms"] > 0
     assert [int(r["request_id"]) for r in results] == sorted(int(r["request_id"]) for r in results)
+
+
+@pytest.mark.parametrize("transport", ["rest", "grpc"])
+def test_client_detect_cli_writes_json_and_overlay(server: tuple[str, str], tmp_path: Path, transport: str) -> None:
+    url, target = server
+    frame = REAL / "mustard"
+    where = ["--url", url] if transport == "rest" else ["--grpc", target]
+    out_json, out_png = tmp_path / "grasps.json", tmp_path / "overlay.png"
+    cmd = [sys.executable, "-m", "e3grasp_client.cli_detect", *where, "--rgb", str(frame / "color.png")]
+    cmd += ["--depth", str(frame / "depth.png"), "--intrinsics", str(frame / "intrinsics.json"), "--top-k", "5"]
+    cmd += ["--no-collision-check", "--output", str(out_json), "--overlay", str(out_png)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    grasps = json.loads(out_json.read_text())["grasps"]
+    assert 1 <= len(grasps) <= 5
+    drawn = cv2.imread(str(out_png), cv2.IMREAD_COLOR)
+    source = cv2.imread(str(frame / "color.png"), cv2.IMREAD_COLOR)
+    assert drawn.shape == source.shape and np.any(drawn != source)
+
+
+def test_client_detect_cli_names_the_bad_field(server: tuple[str, str], tmp_path: Path) -> None:
+    url, _ = server
+    frame = REAL / "mustard"
+    bad_k = tmp_path / "k.json"
+    bad_k.write_text(json.dumps({"fx": 600, "fy": 600, "cx": 320}))
+    cmd = [sys.executable, "-m", "e3grasp_client.cli_detect", "--url", url, "--rgb", str(frame / "color.png")]
+    cmd += ["--depth", str(frame / "depth.png"), "--intrinsics", str(bad_k)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "intrinsics.cy" in done.stderr
