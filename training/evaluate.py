@@ -16,6 +16,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 import time
@@ -32,6 +33,8 @@ from training.eval.view_eval import EvalConfig, SceneObject, ViewResult, contact
 
 __all__ = ["EvalSummary", "GraspMethod", "evaluate_method", "main", "view_table_points"]
 
+# Surface samples requested per object model (≈ 1 point per mm² on a 10 cm object).
+MODEL_POINTS = 50000
 # Methods may return many grasps: the evaluator does its own NMS and top-k, as graspnetAPI does.
 EVAL_DETECT_OPTIONS = DetectOptions(max_grasps=1000)
 
@@ -109,15 +112,16 @@ class EvalSummary:
 def view_table_points(view: Any, table: np.ndarray) -> np.ndarray | None:
     """The table block (table frame) in this view's camera frame, or None if the view has no table.
 
-    Accepts, in order: ``view.table_pose`` (4×4 table → camera), ``view.table_plane`` ((a, b, c, d)
-    with a·x + b·y + c·z + d = 0 in the camera frame, normal towards the camera), or
-    ``view.camera_pose`` (4×4 camera → table frame, as GraspNet's cam0_wrt_table · camera pose).
+    Accepts, in order: ``view.table_pose`` (4×4 table → camera), ``view.camera_pose`` (4×4 camera →
+    table frame, as GraspNet's cam0_wrt_table · camera pose: the block sits exactly where graspnetAPI
+    puts it), or ``view.table_plane`` ((a, b, c, d), a·x + b·y + c·z + d = 0 in the camera frame; the
+    block is then centred under the optical axis).
     """
     pose = getattr(view, "table_pose", None)
-    if pose is None and getattr(view, "table_plane", None) is not None:
-        pose = _plane_to_pose(np.asarray(view.table_plane, dtype=np.float64))
     if pose is None and getattr(view, "camera_pose", None) is not None:
         pose = np.linalg.inv(np.asarray(view.camera_pose, dtype=np.float64))
+    if pose is None and getattr(view, "table_plane", None) is not None:
+        pose = _plane_to_pose(np.asarray(view.table_plane, dtype=np.float64))
     if pose is None:
         return None
     pose = np.asarray(pose, dtype=np.float64)
@@ -153,9 +157,16 @@ class _ModelCache:
         self.contact_radius = contact_radius
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, float]] = {}
 
+    def _model(self, object_id: int) -> tuple[np.ndarray, np.ndarray]:
+        reader = self.layout.object_model
+        # Readers that sample meshes take a point count: ask for a dense surface (force closure).
+        if "num_points" in inspect.signature(reader).parameters:
+            return reader(object_id, num_points=MODEL_POINTS)
+        return reader(object_id)
+
     def scene_object(self, object_id: int, pose: np.ndarray) -> SceneObject:
         if object_id not in self._cache:
-            points, normals = self.layout.object_model(object_id)
+            points, normals = self._model(object_id)
             points = np.asarray(points, dtype=np.float64)
             self._cache[object_id] = (
                 points,

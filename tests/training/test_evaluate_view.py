@@ -158,6 +158,12 @@ def test_contact_radius_grows_with_sparse_models() -> None:
     from training.eval.view_eval import contact_radius_for
 
     dense, _ = box_surface((0.04, 0.06, 0.1), spacing=0.001)
-    sparse, _ = box_surface((0.04, 0.06, 0.1), spacing=0.01)
+    grid_2mm, _ = box_surface((0.04, 0.06, 0.1), spacing=0.002)
     assert contact_radius_for(dense) == 0.0015
-    assert contact_radius_for(sparse) == pytest.approx(0.0075, rel=0.05)
+    # 6 points per disc on a 2 mm grid: r = sqrt(6 / pi) * 2 mm.
+    assert contact_radius_for(grid_2mm) == pytest.approx(np.sqrt(6 / np.pi) * 0.002, rel=0.1)
+    # Random samples as the dataset reader draws them: r keeps a jaw line from slipping through.
+    rng = np.random.default_rng(0)
+    random_pts = rng.uniform([-0.05, -0.05, 0.0], [0.05, 0.05, 0.0], (5000, 3))  # 0.01 m^2 plane
+    radius = contact_radius_for(random_pts)
+    assert radius == pytest.approx(np.sqrt(6 / (np.pi * 5000 / 0.01)), rel=0.15)

@@ -142,13 +142,16 @@ class ViewResult:
     counts: dict[str, int] = field(default_factory=dict)
 
 
-def contact_radius_for(points: np.ndarray, minimum: float = 0.0015, sample: int = 2000) -> float:
-    """A contact radius that a jaw line cannot slip through: max(minimum, 0.75 × point spacing).
+def contact_radius_for(
+    points: np.ndarray, minimum: float = 0.0015, expected_points: float = 6.0, sample: int = 2000
+) -> float:
+    """A contact radius that a jaw line does not slip through between the model's points.
 
-    The 1.5 mm default matches dex-net's surface threshold (r·√2/2 for its 2 mm SDF cells): a wider tube
-    picks contacts on edges the jaw line passes by.
-
-    The spacing is the median nearest-neighbour distance of up to ``sample`` model points.
+    The surface density ρ (points per m²) is estimated from neighbour counts within 4 mm of up to
+    ``sample`` points; the radius is then max(minimum, √(expected_points / (π ρ))), so a disc of that
+    radius holds ``expected_points`` points on average (a randomly sampled surface leaves it empty with
+    probability e^−6 ≈ 0.25 %). The 1.5 mm minimum matches dex-net's surface threshold (r·√2/2 for its
+    2 mm SDF cells): a wider tube picks contacts on edges the jaw line passes by.
     """
     from scipy.spatial import cKDTree  # training extra
 
@@ -157,8 +160,11 @@ def contact_radius_for(points: np.ndarray, minimum: float = 0.0015, sample: int 
         return minimum
     rng = np.random.default_rng(0)
     subset = pts[rng.choice(len(pts), size=min(sample, len(pts)), replace=False)]
-    distances, _ = cKDTree(pts).query(subset, k=2)
-    return max(minimum, 0.75 * float(np.median(distances[:, 1])))
+    probe = 0.004
+    counts = np.asarray([len(n) for n in cKDTree(pts).query_ball_point(subset, probe)], dtype=np.float64)
+    # Each count includes the point itself; the median is robust to edges and thin parts.
+    density = max(float(np.median(counts)) - 1.0, 0.5) / (math.pi * probe**2)
+    return max(minimum, math.sqrt(expected_points / (math.pi * density)))
 
 
 def _canonical_order(grasps: Grasps) -> np.ndarray:
