@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -157,3 +159,25 @@ def test_write_overlay_from_png_bytes(tmp_path: Path) -> None:
     on_disk = cv2.cvtColor(cv2.imread(str(tmp_path / "o.png")), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(on_disk, drawn)
     assert _changed(_grey(), drawn)[200, 305:346].all()
+
+
+def test_client_overlay_works_without_torch_or_opencv(tmp_path: Path) -> None:
+    script = """
+import sys
+sys.modules["cv2"] = None  # import cv2 now raises ImportError
+sys.modules["torch"] = None
+import numpy as np
+from e3grasp_client.grasps import Grasps
+from e3grasp_client import overlay
+g = Grasps([0.9], [0.08], [[0.0, 0.0, 0.5]], [np.eye(3)], depths=0.03)
+png = overlay.encode_png(np.full((480, 640, 3), 128, np.uint8))
+drawn = overlay.write_overlay(sys.argv[1], png, g, {"fx": 500, "fy": 500, "cx": 320, "cy": 240})
+assert "torch" not in [m for m in sys.modules if sys.modules[m] is not None]
+print(int((drawn != 128).any(axis=-1)[200, 305:346].all()))
+"""
+    out = tmp_path / "o.png"
+    done = subprocess.run([sys.executable, "-c", script, str(out)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "1"
+    on_disk = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2RGB)
+    assert _changed(_grey(), on_disk)[200, 305:346].all()
