@@ -19,6 +19,15 @@ NOVEL_FRACTION = 0.2
 SPLIT_SEED = 20261212
 
 
+def _has_triangles(path) -> bool:
+    import trimesh
+
+    try:
+        return len(trimesh.load(path, force="mesh").faces) > 0
+    except Exception:
+        return False
+
+
 def build_object_list() -> dict:
     """Return the object list as a JSON-ready dict."""
     rng = np.random.default_rng(SPLIT_SEED)
@@ -27,7 +36,7 @@ def build_object_list() -> dict:
     urdfs = []
     for i in range(1000):
         obj = urdf_root / f"{i:03d}" / f"{i:03d}.obj"
-        if obj.is_file() and obj.stat().st_size > 0:  # 168.obj is empty
+        if obj.is_file() and _has_triangles(obj):  # 168.obj has no faces
             urdfs.append(f"{i:03d}/{i:03d}.obj")
         if len(urdfs) == NUM_RANDOM_URDFS:
             break
