@@ -278,13 +278,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"e3grasp eval: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
             return 2
     start = time.perf_counter()
-    layout, scene_ids = _load_layout(args)
+    try:
+        layout, scene_ids = _load_layout(args)
+    except (OSError, RuntimeError, ValueError) as exc:  # DatasetError is a RuntimeError
+        print(f"e3grasp eval: cannot read the dataset: {exc}", file=sys.stderr)
+        return 2
     if args.max_scenes is not None:
         scene_ids = scene_ids[: args.max_scenes]
     if not scene_ids:
         print(f"e3grasp eval: no scenes in split {args.split!r}", file=sys.stderr)
         return 2
-    method = _load_method(args.method, args.weights)
+    try:
+        method = _load_method(args.method, args.weights)
+    except (OSError, RuntimeError, ValueError) as exc:  # WeightsError names the file
+        print(f"e3grasp eval: cannot load the {args.method}: {exc}", file=sys.stderr)
+        return 2
 
     def progress(line: str) -> None:
         print(line, file=sys.stderr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -108,6 +109,14 @@ def test_cli_prints_one_json_object(capsys: pytest.CaptureFixture[str]) -> None:
     assert report["AP0.8"] == report["per_mu_AP"]["0.8"] and report["AP0.4"] == report["per_mu_AP"]["0.4"]
     assert report["views"] == 1 and report["counts"]["input"] > 0
     assert e3grasp_main(["eval", "--toy", "1", "--views", "0", "--json"]) == 2
+
+
+def test_cli_names_missing_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "missing.safetensors"
+    assert e3grasp_main(["eval", "--toy", "1", "--method", "model", "--weights", str(missing)]) == 2
+    assert str(missing) in capsys.readouterr().err
+    assert e3grasp_main(["eval", "--data", str(tmp_path), "--split", "seen"]) == 2
+    assert str(tmp_path) in capsys.readouterr().err
 
 
 @pytest.mark.slow
