@@ -17,6 +17,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.core import GraspService
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
+from service.rest.disconnect import CancelOnDisconnectMiddleware
 from service.rest.routes import demo, detect, health, info, metrics, overlay
 
 log = logging.getLogger("e3grasp.rest")
@@ -114,5 +115,6 @@ def create_app(service: GraspService) -> FastAPI:
         log.exception("unhandled error")
         return JSONResponse({"error": {"code": "internal", "message": type(exc).__name__, "field": None}}, 500)
 
+    app.add_middleware(CancelOnDisconnectMiddleware)  # inside the metrics one: cancelled requests count as 499
     app.add_middleware(RequestMetricsMiddleware, service=service, api=app)
     return app

@@ -1,0 +1,63 @@
+"""Fixtures for the reliability suite: real ``e3grasp serve`` processes (tiny random-init net, 160x96).
+
+The server launcher and load generator live in ``scripts/soak.py`` (the long soak run uses the same
+code), loaded here by path because ``scripts/`` is not a package.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _load_soak() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("e3grasp_soak", REPO / "scripts" / "soak.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
+    spec.loader.exec_module(module)
+    return module
+
+
+soak = _load_soak()
+
+# One-frame batches that each take >= HOLD_MS (--debug-batch-delay-ms): a request sent while another is
+# computing is certainly still queued when its client goes away.
+HOLD_MS = 700
+
+
+@pytest.fixture(scope="session")
+def servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, object]]:
+    """Two servers started in parallel: ``load`` (batching, queue 64) and ``hold`` (slow 1-frame batches)."""
+    logs = tmp_path_factory.mktemp("deploy-serve")
+    started = {
+        "load": soak.launch_server(
+            logs / "load.log", "--max-batch-size", "8", "--max-delay-ms", "5", "--max-queue-size", "64"
+        ),
+        "hold": soak.launch_server(
+            logs / "hold.log", "--max-batch-size", "1", "--max-delay-ms", "0", "--max-queue-size", "4",
+            "--debug-batch-delay-ms", str(HOLD_MS),
+        ),
+    }  # fmt: skip
+    try:
+        yield started
+    finally:
+        for server in started.values():
+            server.terminate()
+
+
+@pytest.fixture(scope="session")
+def load_server(servers: dict) -> object:
+    return servers["load"].wait_ready()
+
+
+@pytest.fixture(scope="session")
+def hold_server(servers: dict) -> object:
+    return servers["hold"].wait_ready()
