@@ -99,6 +99,7 @@ def probe(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="e3grasp-client", description="e3grasp client tools")
     sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("detect", help="grasps for one RGB-D frame from files as JSON, --overlay PNG (see detect -h)")
     p = sub.add_parser("probe", help="health + latency check of a server, as JSON, with an exit code")
     p.add_argument("target", help="http(s)://host:port for REST, host:port or grpc://host:port for gRPC")
     p.add_argument("--n", type=int, default=10, help="frames to send (default 10)")
@@ -113,7 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    raw = list(sys.argv[1:] if argv is None else argv)
+    if raw[:1] == ["detect"]:  # its own parser: files -> grasps JSON (+ --overlay PNG), see cli_detect
+        from e3grasp_client.cli_detect import main as detect_main
+
+        return detect_main(raw[1:])
+    args = parser.parse_args(raw)
     if args.n < 1:
         parser.error("--n must be >= 1")
     if args.rgb and not (args.depth and args.intrinsics):
