@@ -146,7 +146,7 @@ def test_client_detect_cli_writes_json_and_overlay(server: tuple[str, str], tmp_
     frame = REAL / "mustard"
     where = ["--url", url] if transport == "rest" else ["--grpc", target]
     out_json, out_png = tmp_path / "grasps.json", tmp_path / "overlay.png"
-    cmd = [sys.executable, "-m", "e3grasp_client.cli_detect", *where, "--rgb", str(frame / "color.png")]
+    cmd = [sys.executable, "-m", "e3grasp_client.cli", "detect", *where, "--rgb", str(frame / "color.png")]
     cmd += ["--depth", str(frame / "depth.png"), "--intrinsics", str(frame / "intrinsics.json"), "--top-k", "5"]
     cmd += ["--no-collision-check", "--output", str(out_json), "--overlay", str(out_png)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
@@ -163,7 +163,7 @@ def test_client_detect_cli_names_the_bad_field(server: tuple[str, str], tmp_path
     frame = REAL / "mustard"
     bad_k = tmp_path / "k.json"
     bad_k.write_text(json.dumps({"fx": 600, "fy": 600, "cx": 320}))
-    cmd = [sys.executable, "-m", "e3grasp_client.cli_detect", "--url", url, "--rgb", str(frame / "color.png")]
+    cmd = [sys.executable, "-m", "e3grasp_client.cli", "detect", "--url", url, "--rgb", str(frame / "color.png")]
     cmd += ["--depth", str(frame / "depth.png"), "--intrinsics", str(bad_k)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "intrinsics.cy" in done.stderr
