@@ -11,6 +11,7 @@ Usage::
 
     e3grasp eval --data DIR --split seen --method model [--weights W] [--max-scenes N] [--views V] --json
     e3grasp eval --toy 2 --method baseline --json      # in-memory toy scenes, no dataset needed
+    e3grasp eval --data DIR --split seen --method labels --json   # ground-truth labels: the ceiling
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from model.types import DetectionResult, DetectOptions
 from training.eval.primitives import table_block
 from training.eval.view_eval import EvalConfig, SceneObject, ViewResult, contact_radius_for, evaluate_view
 
-__all__ = ["EvalSummary", "GraspMethod", "evaluate_method", "main", "view_table_points"]
+__all__ = ["EvalSummary", "GraspMethod", "LabelOracle", "evaluate_method", "main", "view_table_points"]
 
 # Surface samples requested per object model (≈ 1 point per mm² on a 10 cm object).
 MODEL_POINTS = 50000
@@ -218,7 +219,10 @@ def evaluate_method(
         for ann_id in _pick_views(layout.view_ids(scene_id), max_views):
             view = layout.load_view(scene_id, ann_id)
             start = time.perf_counter()
-            detected = method.detect(view.rgb, view.depth, view.intrinsics, view.depth_scale, options)
+            if isinstance(method, LabelOracle):
+                detected = method.detect_view(layout, scene_id, ann_id)
+            else:
+                detected = method.detect(view.rgb, view.depth, view.intrinsics, view.depth_scale, options)
             method_s = time.perf_counter() - start
             poses = np.asarray(view.object_poses, dtype=np.float64).reshape(-1, 4, 4)
             objects = [models.scene_object(int(i), p) for i, p in zip(view.object_ids, poses, strict=True)]
@@ -230,7 +234,30 @@ def evaluate_method(
     return summary
 
 
+class LabelOracle:
+    """The dataset's own ground-truth grasps as a "method": the ceiling, and a convention check.
+
+    Scores are 1.1 − μ (GraspNet's label score). If labels and evaluator agree on the gripper
+    convention (jaws close at t + depth · approach), nearly all evaluated label grasps succeed.
+    """
+
+    model_id = "ground-truth-labels"
+
+    def __init__(self, max_friction: float = 1.2, max_per_object: int = 500) -> None:
+        self.max_friction = max_friction
+        self.max_per_object = max_per_object
+
+    def detect_view(self, layout: Any, scene_id: int, ann_id: int) -> DetectionResult:
+        """The view's label grasps (camera frame) as a detection result."""
+        grasps = layout.load_grasps(
+            scene_id, ann_id, max_per_object=self.max_per_object, max_friction=self.max_friction
+        )
+        return DetectionResult(grasps=grasps, options=EVAL_DETECT_OPTIONS, model_id=self.model_id)
+
+
 def _load_method(name: str, weights: str | None) -> Any:
+    if name == "labels":
+        return LabelOracle()
     if name == "baseline":
         from training.baseline import AntipodalBaseline
 
@@ -259,7 +286,12 @@ def _parser() -> argparse.ArgumentParser:
     source.add_argument("--toy", type=int, metavar="N", help="use N in-memory toy scenes instead (smoke run)")
     parser.add_argument("--split", default="seen", help="dataset split: seen | novel (| similar)")
     parser.add_argument("--camera", default="realsense", help="camera folder of the dataset")
-    parser.add_argument("--method", choices=("model", "baseline"), default="model")
+    parser.add_argument(
+        "--method",
+        choices=("model", "baseline", "labels"),
+        default="model",
+        help="model (E3GNet), baseline (analytic antipodal) or labels (the dataset's ground truth: the ceiling)",
+    )
     parser.add_argument("--weights", help="safetensors weights (default: the shipped weights)")
     parser.add_argument("--max-scenes", type=int, help="evaluate only the first N scenes of the split")
     parser.add_argument("--views", type=int, help="views per scene, evenly spread (default: all)")

@@ -111,6 +111,15 @@ def test_cli_prints_one_json_object(capsys: pytest.CaptureFixture[str]) -> None:
     assert e3grasp_main(["eval", "--toy", "1", "--views", "0", "--json"]) == 2
 
 
+def test_cli_label_oracle_reaches_the_ceiling(capsys: pytest.CaptureFixture[str]) -> None:
+    assert e3grasp_main(["eval", "--toy", "1", "--views", "1", "--method", "labels", "--json", "--quiet"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    evaluated = report["counts"]["evaluated"]
+    assert report["counts"]["force_closure_1.2"] == evaluated
+    ceiling = 100 * np.mean(np.minimum(np.arange(1, 51), evaluated) / np.arange(1, 51))
+    assert report["AP"] == pytest.approx(ceiling, abs=0.01)
+
+
 def test_cli_names_missing_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     missing = tmp_path / "missing.safetensors"
     assert e3grasp_main(["eval", "--toy", "1", "--method", "model", "--weights", str(missing)]) == 2

@@ -253,8 +253,21 @@ class ToyLayout:
         """Surface points and normals of an object (object frame); ids are unique across scenes."""
         return self._models[object_id].surface()
 
-    def load_grasps(self, scene_id: int, ann_id: int) -> Grasps:
-        """The analytic good grasps of the scene in this view's camera frame."""
+    def load_grasps(
+        self,
+        scene_id: int,
+        ann_id: int,
+        max_per_object: int | None = None,
+        max_friction: float = 1.2,  # noqa: ARG002 - every analytic grasp has μ = 0.2
+    ) -> Grasps:
+        """The analytic good grasps of the scene in this view's camera frame (score 1.1 − μ = 0.9)."""
         scene = self.scenes[scene_id]
         table_to_cam = np.linalg.inv(scene.camera_poses[ann_id])
-        return scene.table_grasps().transformed(table_to_cam, "camera")
+        grasps = scene.table_grasps().transformed(table_to_cam, "camera")
+        grasps.scores = np.full(len(grasps), 0.9)
+        if max_per_object is not None:
+            keep = np.concatenate(
+                [np.flatnonzero(grasps.object_ids == i)[:max_per_object] for i in np.unique(grasps.object_ids)]
+            )
+            grasps = grasps[np.sort(keep)]
+        return grasps
