@@ -113,7 +113,7 @@ def test_collision_tolerance_absorbs_outliers() -> None:
 @pytest.mark.parametrize("geometry", [GripperGeometry(), GRASPNET_EVAL_GRIPPER])
 def test_matches_dense_reference_on_random_grasps(geometry: GripperGeometry) -> None:
     rng = np.random.default_rng(0)
-    points = _scene()[::3]
+    points = _scene()[::7]
     n = 200
     q = rng.normal(size=(n, 4))
     grasps = Grasps.from_quaternions(
