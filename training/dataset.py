@@ -153,6 +153,13 @@ class GraspNetLayout:
         self._labels: dict[int, object] = {}
         self._scene_collision = functools.lru_cache(maxsize=32)(self._read_scene_collision)
 
+    def __getstate__(self) -> dict:
+        # Picklable for DataLoader workers started with "spawn": caches are rebuilt in each worker.
+        return {"root": self.root, "camera": self.camera}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["root"], state["camera"])
+
     # ------------------------------------------------------------------ scenes and views
     def scene_dir(self, scene_id: int) -> Path:
         """``<root>/scenes/scene_XXXX``."""

@@ -106,6 +106,16 @@ def test_load_grasps_matches_labels(written) -> None:
     assert np.abs(points).max(axis=0) == pytest.approx([0.015, 0.025, 0.035], abs=1e-6)
 
 
+def test_layout_pickles_for_loader_workers(written) -> None:
+    import pickle
+
+    root, _, _ = written
+    ds = GraspNetLayout(root)
+    ds.load_grasps(7, 0)
+    clone = pickle.loads(pickle.dumps(ds))
+    assert np.array_equal(clone.load_grasps(7, 0).translations, ds.load_grasps(7, 0).translations)
+
+
 def test_write_refuses_existing_scene(written) -> None:
     root, record, _ = written
     with pytest.raises(FileExistsError, match="scene_0007"):
