@@ -23,9 +23,10 @@ The approach corridor (the wrist volume the gripper sweeps through on its way in
 graspnetAPI's evaluator; graspnet-baseline's model-free collision detector and HGGD add a 5 cm one
 behind the palm. :data:`GRASPNET_EVAL_GRIPPER` switches it off to reproduce the evaluator exactly.
 
-Speed: points are sorted once along their widest axis; each grasp only transforms the slab of
-points within its bounding sphere's extent along that axis (≈ 20–40 % of a tabletop cloud), so the
-cost is O(N · slab) in vectorised numpy, without a KD-tree dependency.
+Speed: points are sorted once into columns along their two widest axes, so each grasp reads only
+the points in the square around its bounding sphere (a few contiguous slices), tests the thin
+|z_g| slab with one dot product and transforms the rest; vectorised numpy, no KD-tree dependency.
+500 grasps × 30 k points: 50 ms on one core (benchmarks/bench_gripper.py).
 """
 
 from __future__ import annotations
@@ -117,9 +118,7 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     dims = cells.max(axis=0) + 1
     keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]  # one int64 per voxel
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    sums = np.stack(
-        [np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1
-    )
+    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1)
     return sums / counts[:, None]
 
 

@@ -29,14 +29,10 @@ def _scene(with_table: bool = True) -> np.ndarray:
 
 def _top_grasps(widths: list[float], depths: list[float], z: float = 0.10) -> Grasps:
     n = len(widths)
-    return Grasps(
-        np.ones(n), widths, np.tile([0.0, 0.0, z], (n, 1)), np.tile(TOP_DOWN, (n, 1, 1)), depths=depths
-    )
+    return Grasps(np.ones(n), widths, np.tile([0.0, 0.0, z], (n, 1)), np.tile(TOP_DOWN, (n, 1, 1)), depths=depths)
 
 
-def _reference(
-    points: np.ndarray, grasps: Grasps, geometry: GripperGeometry
-) -> tuple[np.ndarray, np.ndarray]:
+def _reference(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry) -> tuple[np.ndarray, np.ndarray]:
     """Dense, crop-free transcription of the region table in the module docstring."""
     local = (
         np.einsum("pk,nkj->npj", points, grasps.rotations)
@@ -80,9 +76,7 @@ def test_fingertips_into_table_collide() -> None:
     # Fingertips 5 mm above the table are fine, 5 mm into the table block collide (eval-anchors §9).
     result = grasp_collisions(_scene(), _top_grasps([0.06, 0.06], [0.095, 0.105]), GRASPNET_EVAL_GRIPPER)
     assert result.colliding.tolist() == [False, True]
-    without_table = grasp_collisions(
-        _scene(with_table=False), _top_grasps([0.06], [0.105]), GRASPNET_EVAL_GRIPPER
-    )
+    without_table = grasp_collisions(_scene(with_table=False), _top_grasps([0.06], [0.105]), GRASPNET_EVAL_GRIPPER)
     assert not without_table.colliding[0]
 
 
