@@ -39,6 +39,9 @@ class TargetConfig:
         z_noise_m, theta_noise_bins: noise on the training region centre depth and angle (inference
             uses predicted values, so the regional head must tolerate their errors).
         scale_jitter: region scale drawn uniformly from [1 − j, 1 + j] (E3GNet: ×[0.8, 1.2]).
+        max_in_front_m: grasp points more than this in front of the observed surface are dropped (they
+            float in free space, e.g. labels of a moved object); those behind it by more than the
+            dense depth-offset range (5 cm, occluded) are dropped too.
     """
 
     heat_sigma_cells: float = 1.0
@@ -50,6 +53,7 @@ class TargetConfig:
     z_noise_m: float = 0.005
     theta_noise_bins: float = 0.15
     scale_jitter: float = 0.2
+    max_in_front_m: float = 0.01
 
 
 @dataclass
@@ -132,6 +136,14 @@ def project_grasps(
         t=t[keep],
         score=np.asarray(grasps.scores, dtype=np.float64)[keep],
     )
+
+
+def visible_only(labels: GraspLabels, surface: np.ndarray, tcfg: TargetConfig) -> GraspLabels:
+    """Keep grasps whose point lies just behind the observed surface of its cell (HGGD drops grasps
+    > 1 cm from the observed cloud); occluded ones deeper than the depth-offset range cannot be decoded."""
+    behind = labels.t[:, 2] - surface.reshape(-1)[labels.cell]
+    keep = (surface.reshape(-1)[labels.cell] > 0) & (behind > -tcfg.max_in_front_m) & (behind < DEPTH_OFFSET_SCALE)
+    return GraspLabels(**{name: getattr(labels, name)[keep] for name in GraspLabels.__dataclass_fields__})
 
 
 def _best_per_key(keys: np.ndarray, score: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,6 +358,7 @@ def build_targets(
     """
     tcfg = tcfg or TargetConfig()
     labels = project_grasps(grasps, intrinsics, depth_m.shape, config)
+    labels = visible_only(labels, cell_surface_depth(depth_m, config.head.head_stride), tcfg)
     dense = dense_targets(labels, depth_m, config, tcfg)
     regions = sample_regions(dense, config, tcfg, rng)
     regional = region_targets(labels, regions, intrinsics, config, tcfg)

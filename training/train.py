@@ -82,7 +82,7 @@ class GraspNetSource:
         return frame, grasps
 
 
-def open_source(spec: str, config: E3GNetConfig, seed: int) -> ViewSource:
+def open_source(spec: str, config: E3GNetConfig, seed: int, split: str = "train") -> ViewSource:
     """``toy:N`` → N procedural views at the network size; anything else is a dataset directory."""
     if spec.startswith("toy:"):
         from training.toy_data import ToySource
@@ -90,7 +90,7 @@ def open_source(spec: str, config: E3GNetConfig, seed: int) -> ViewSource:
         return ToySource(int(spec[4:]), config.input.width, config.input.height, seed=seed)
     if not Path(spec).is_dir():
         raise ValueError(f"--data: no such directory {spec!r} (or use toy:N)")
-    return GraspNetSource(spec)
+    return GraspNetSource(spec, split=split)
 
 
 class TrainViews(Dataset):
@@ -206,6 +206,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="e3grasp train", description="Train E3GNet.")
     p.add_argument("--data", required=True, help="dataset directory (GraspNet layout) or toy:N")
     p.add_argument("--out", required=True, help="run directory (checkpoints, metrics)")
+    p.add_argument("--split", default="train", help="dataset split to train on (train; seen/novel only for smoke runs)")
     p.add_argument("--variant", default="s0", choices=["s0", "s1", "tiny"])
     p.add_argument("--size", default="320x180", help="network input WxH")
     p.add_argument("--epochs", type=int, default=10, help="sets the schedule length unless --steps is given")
@@ -290,7 +291,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.manual_seed(args.seed)
     net = E3GNet(config).to(device)
     opt = build_optimizer(net, args.lr, args.weight_decay)
-    source = open_source(args.data, config, args.seed)
+    source = open_source(args.data, config, args.seed, args.split)
     state: dict[str, Any] = {"step": 0, "epoch": 0, "batch_in_epoch": 0, "images_seen": 0, "train_seconds": 0.0}
     if args.resume and (run / STATE).exists():
         state = load_checkpoint(run, net, opt)

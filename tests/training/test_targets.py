@@ -106,3 +106,12 @@ def test_empty_view_gives_empty_targets():
     out = build_targets(Grasps.empty(), plane(), K, CONFIG, np.random.default_rng(0))
     assert out["dense_heat"].max() == 0.0 and out["rot_rotation"].max() == 0.0
     assert not out["rot_refine_mask"].any() and not out["dense_reg_mask"].any()
+
+
+def test_occluded_and_floating_grasps_are_dropped_by_build_targets():
+    rng = np.random.default_rng(0)
+    for z in (0.60, 0.47):  # 11 cm behind the surface at 0.49 m (occluded), 2 cm in front (floating)
+        out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, z)), plane(), K, CONFIG, rng)
+        assert out["dense_heat"].max() == 0.0
+    out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, 0.52)), plane(), K, CONFIG, rng)
+    assert out["dense_heat"].max() == 1.0
