@@ -1,0 +1,186 @@
+"""Malformed input against a real server: schemathesis over the OpenAPI spec (REST) and hypothesis-built
+protobuf messages (gRPC). Zero 5xx other than the documented 503/504, zero INTERNAL/UNKNOWN, and the
+server answers health afterwards. Counts land in ``tests/artifacts/fuzz_counts.json``."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import grpc
+import pytest
+import schemathesis
+from e3grasp_client._grpc import build_request
+from e3grasp_client._proto import grasp_pb2 as pb
+from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
+
+from tests.deploy.conftest import soak
+
+ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+REST_EXAMPLES = 20  # per operation
+GRPC_EXAMPLES = 60
+ALLOWED_5XX = {503, 504}  # overloaded / not ready, deadline: documented answers, not crashes
+CRASH_CODES = {grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN}
+FUZZ_SETTINGS = settings(
+    deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck), print_blob=False
+)
+
+COUNTS: dict[str, Counter] = {"rest": Counter(), "grpc": Counter()}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _write_counts() -> Iterator[None]:
+    yield
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "fuzz_counts.json").write_text(json.dumps({k: dict(v) for k, v in COUNTS.items()}, indent=2))
+
+
+# ------------------------------------------------------------------ REST: schemathesis
+@pytest.fixture(scope="module")
+def api_operations(load_server) -> list:  # noqa: ANN001
+    schema = schemathesis.openapi.from_url(f"{load_server.url}/openapi.json")
+    operations = [result.ok() for result in schema.get_all_operations()]
+    assert any(op.path == "/v1/grasps" and op.method.lower() == "post" for op in operations)
+    return operations
+
+
+@pytest.mark.parametrize("mode", [GenerationMode.POSITIVE, GenerationMode.NEGATIVE], ids=["positive", "negative"])
+def test_rest_api_never_answers_a_server_error(api_operations, load_server, mode) -> None:  # noqa: ANN001
+    """Every operation of the served OpenAPI spec, schema-valid (positive) and schema-violating (negative)."""
+    for operation in api_operations:
+
+        @settings(FUZZ_SETTINGS, max_examples=REST_EXAMPLES)
+        @given(case=operation.as_strategy(generation_mode=mode))
+        def check(case) -> None:  # noqa: ANN001
+            response = case.call(base_url=load_server.url, timeout=30)
+            COUNTS["rest"]["cases"] += 1
+            COUNTS["rest"][str(response.status_code)] += 1
+            assert response.status_code < 500 or response.status_code in ALLOWED_5XX, (
+                f"{case.method} {case.formatted_path} -> {response.status_code}: {response.text[:300]}"
+            )
+
+        try:
+            check()
+        except Unsatisfiable:  # nothing to violate (e.g. GET /livez has no parameters): no negative cases
+            assert mode == GenerationMode.NEGATIVE
+            COUNTS["rest"]["operations_without_negative_cases"] += 1
+    assert soak.GraspClient(load_server.url).is_ready()
+
+
+# ------------------------------------------------------------------ gRPC: hypothesis protobufs
+_FLOATS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.sampled_from([0.0, -0.0, 1e-300, -1.0, 1e308, 615.0, 0.001]),
+)
+_SCALARS = {
+    FieldDescriptor.TYPE_DOUBLE: _FLOATS,
+    FieldDescriptor.TYPE_FLOAT: st.floats(width=32, allow_nan=True, allow_infinity=True),
+    FieldDescriptor.TYPE_INT32: st.integers(-(2**31), 2**31 - 1),
+    FieldDescriptor.TYPE_SINT32: st.integers(-(2**31), 2**31 - 1),
+    FieldDescriptor.TYPE_INT64: st.integers(-(2**63), 2**63 - 1),
+    FieldDescriptor.TYPE_UINT32: st.one_of(st.integers(0, 2**32 - 1), st.sampled_from([0, 1, 96, 160, 4097])),
+    FieldDescriptor.TYPE_UINT64: st.integers(0, 2**64 - 1),
+    FieldDescriptor.TYPE_BOOL: st.booleans(),
+    FieldDescriptor.TYPE_STRING: st.text(max_size=24),
+    FieldDescriptor.TYPE_BYTES: st.one_of(
+        st.binary(max_size=64),
+        st.sampled_from([b"\x89PNG\r\n\x1a\n" + b"\x00" * 16, b"\xff\xd8\xff\xe0" + b"\x00" * 12, b"\x00" * 46080]),
+    ),
+}
+
+
+@st.composite
+def proto_message(draw: st.DrawFn, descriptor: Descriptor, depth: int = 0) -> object:
+    """A message of ``descriptor`` with any subset of fields set to arbitrary (often invalid) values."""
+    cls = getattr(pb, descriptor.name)
+    values: dict[str, object] = {}
+    for f in descriptor.fields:
+        if not draw(st.booleans()):
+            continue
+        if f.type == FieldDescriptor.TYPE_MESSAGE:
+            if depth >= 2 or f.message_type.full_name.startswith("google.protobuf"):
+                continue
+            inner = proto_message(f.message_type, depth + 1)
+            value = draw(st.lists(inner, max_size=2)) if _repeated(f) else draw(inner)
+        elif f.type == FieldDescriptor.TYPE_ENUM:
+            known = [v.number for v in f.enum_type.values]
+            value = draw(st.one_of(st.sampled_from(known), st.integers(-5, 50)))  # proto3 enums are open
+            value = [value] if _repeated(f) else value
+        else:
+            scalar = _SCALARS[f.type]
+            value = draw(st.lists(scalar, max_size=20)) if _repeated(f) else draw(scalar)
+        values[f.name] = value
+    return cls(**values)
+
+
+def _repeated(f: FieldDescriptor) -> bool:
+    if hasattr(f, "is_repeated"):  # protobuf >= 6 dropped ``label``
+        return bool(f.is_repeated)
+    return f.label == FieldDescriptor.LABEL_REPEATED
+
+
+@st.composite
+def detect_requests(draw: st.DrawFn) -> pb.DetectRequest:
+    """Either a fully arbitrary DetectRequest or a valid one with a few fields overwritten."""
+    if draw(st.booleans()):
+        return draw(proto_message(pb.DetectRequest.DESCRIPTOR))
+    rgb, depth, k = soak.load_frame()
+    base = build_request(rgb, depth, k)
+    base.MergeFrom(draw(proto_message(pb.DetectRequest.DESCRIPTOR)))
+    if draw(st.booleans()):
+        base.options.max_grasps = draw(st.integers(0, 2**32 - 1))
+    return base
+
+
+@pytest.fixture(scope="module")
+def stub(load_server) -> Iterator[pb_grpc.GraspDetectionStub]:  # noqa: ANN001
+    with grpc.insecure_channel(load_server.target) as channel:
+        yield pb_grpc.GraspDetectionStub(channel)
+
+
+def _record(code: grpc.StatusCode) -> None:
+    COUNTS["grpc"]["cases"] += 1
+    COUNTS["grpc"][code.name] += 1
+
+
+def test_grpc_detect_survives_arbitrary_messages(stub, load_server) -> None:  # noqa: ANN001
+    @settings(FUZZ_SETTINGS, max_examples=GRPC_EXAMPLES)
+    @given(request=detect_requests())
+    def check(request: pb.DetectRequest) -> None:
+        try:
+            stub.Detect(request, timeout=30)
+            code = grpc.StatusCode.OK
+        except grpc.RpcError as err:
+            code = err.code()
+            assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
+            if code == grpc.StatusCode.INVALID_ARGUMENT:
+                assert err.details(), "INVALID_ARGUMENT without a message"
+        _record(code)
+
+    check()
+    assert soak.GraspGrpcClient(load_server.target).is_ready()
+
+
+def test_grpc_stream_survives_arbitrary_messages(stub, load_server) -> None:  # noqa: ANN001
+    @settings(FUZZ_SETTINGS, max_examples=GRPC_EXAMPLES // 3)
+    @given(requests=st.lists(detect_requests(), min_size=1, max_size=3))
+    def check(requests: list[pb.DetectRequest]) -> None:
+        try:
+            replies = list(stub.DetectStream(iter(requests), timeout=30))
+            code = grpc.StatusCode.OK
+            for reply in replies:  # per-frame errors travel in-band and must not be crashes either
+                assert reply.error.code not in ("INTERNAL", "UNKNOWN"), reply.error
+        except grpc.RpcError as err:
+            code = err.code()
+            assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
+        _record(code)
+
+    check()
+    assert soak.GraspGrpcClient(load_server.target).is_ready()
