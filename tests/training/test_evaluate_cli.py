@@ -136,3 +136,25 @@ def test_untrained_detector_runs_through_the_evaluator(layout: ToyLayout) -> Non
     summary = evaluate_method(layout, detector, [0], max_views=1)
     assert summary.to_dict()["views"] == 1
     assert summary.counts["input"] >= 0 and 0.0 <= summary.ap_per_mu().mean() <= 1.0
+
+
+REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "nvlabs_6dof_graspnet"
+
+
+@pytest.mark.real_data
+@pytest.mark.parametrize("name", ["cheezit", "mustard", "sugar"])
+def test_baseline_on_real_frames_grasps_the_object(name: str) -> None:
+    import cv2
+
+    frame = REAL / name
+    if not frame.is_dir():
+        pytest.skip(f"real sample frames not found at {frame}")
+    k = json.loads((frame / "intrinsics.json").read_text())
+    depth = cv2.imread(str(frame / "depth.png"), cv2.IMREAD_UNCHANGED)
+    rgb = cv2.imread(str(frame / "color.png"))[..., ::-1]
+    object_points = np.load(frame / "object_points.npy")  # segmented object cloud (camera frame)
+    grasps = AntipodalBaseline().detect(rgb, depth, k, k["depth_scale"]).grasps[:10]
+    assert len(grasps) == 10
+    jaw_centres = grasps.translations + grasps.depths[:, None] * grasps.approaches
+    distance = np.sqrt(((jaw_centres[:, None] - object_points[None]) ** 2).sum(-1)).min(axis=1)
+    assert np.count_nonzero(distance < 0.03) >= 8
