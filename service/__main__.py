@@ -110,6 +110,7 @@ async def serve(settings: ServiceSettings, detector: Any) -> int:
             host=settings.host,
             port=settings.http_port,
             lifespan="off",
+            http=settings.http_impl,
             access_log=False,
             log_config=None,
             timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s)),

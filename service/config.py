@@ -56,6 +56,9 @@ class ServiceSettings(BaseSettings):
     debug_batch_delay_ms: float = Field(
         0.0, ge=0, le=60_000, description="sleep before each batch (drills/tests only; keep 0)"
     )
+    http_impl: Literal["auto", "h11", "httptools"] = Field(
+        "auto", description="uvicorn HTTP parser (auto = httptools when installed)"
+    )
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
 
     @field_validator("input_size", mode="before")
