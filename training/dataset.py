@@ -393,12 +393,20 @@ class GraspNetLayout:
             ip, ia, idp = ip[keep], ia[keep], idp[keep]
             if len(ip) == 0:
                 return None
+            rotations = rot[ip, ia]
+            depths = lab.depths[idp].astype(np.float64)
+            # Our pair labels store the jaw line (the contacts' midpoint). GraspNet's evaluator closes the
+            # jaws at the fingertips, t + depth·approach, so the grasp point is the jaw line moved back by
+            # depth along the approach. (The stored collision flags were computed with the gripper `depth`
+            # deeper; the retracted gripper lies inside that gripper's fingers + palm + approach corridor,
+            # so a pose labelled free stays free.)
+            centers = lab.points[ip].astype(np.float64) - depths[:, None] * rotations[:, :, 0]
             return (
                 1.1 - lab.friction[ip].astype(np.float64),
                 lab.widths[ip].astype(np.float64),
-                lab.depths[idp].astype(np.float64),
-                lab.points[ip].astype(np.float64),
-                rot[ip, ia],
+                depths,
+                centers,
+                rotations,
             )
         dense: _DenseLabels = labels
         if collision.shape != dense.friction.shape:
