@@ -46,6 +46,9 @@ from training.targets import TargetConfig, build_targets
 CHECKPOINT = "checkpoint.safetensors"
 STATE = "state.json"
 METRICS = "metrics.jsonl"
+# Progress-bar labels of the loss terms.
+SHORT = {"heatmap": "heat", "theta_cls": "θcls", "theta_offset": "θoff", "width": "w", "depth": "z", "rotation": "rot"}
+SHORT.update({"refine_width": "r_w", "refine_theta": "r_θ", "refine_offset": "r_xyz"})
 
 
 # ---------------------------------------------------------------------------------------------- data
@@ -161,15 +164,19 @@ def build_optimizer(net: nn.Module, lr: float, weight_decay: float) -> torch.opt
     return torch.optim.AdamW(groups, lr=lr, betas=(0.9, 0.999))
 
 
-def lr_at(step: int, total: int, base_lr: float, warmup: int) -> float:
-    """Linear warm-up, then cosine decay to 2 % of the base rate at ``total``."""
+def lr_at(step: int, total: int, base_lr: float, warmup: int, progress: float | None = None) -> float:
+    """Linear warm-up, then cosine decay to 2 % of the base rate.
+
+    ``progress`` in [0, 1] overrides the step-based position in the cosine (time-budgeted runs).
+    """
     if step < warmup:
         return base_lr * (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    if progress is None:
+        progress = (step - warmup) / max(1, total - warmup)
+    progress = min(1.0, max(0.0, progress))
     return base_lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
-# ---------------------------------------------------------------------------------------------- checkpoints
 def save_checkpoint(run: Path, net: E3GNet, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
     """Model + AdamW tensors to safetensors, counters to JSON; each written to a temp file then renamed."""
     tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
@@ -221,6 +228,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from RUN's checkpoint")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
+    p.add_argument(
+        "--time-schedule",
+        action="store_true",
+        help="anneal the cosine over --max-minutes of total training time instead of --steps (for a fixed time "
+        "budget; not bit-reproducible)",
+    )
     p.add_argument("--ckpt-minutes", type=float, default=5.0, help="checkpoint period")
     p.add_argument("--ckpt-steps", type=int, default=None, help="also checkpoint every N steps")
     p.add_argument("--log-every", type=int, default=10)
@@ -241,6 +254,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.steps is not None and args.steps < 1:
         p.error("--steps must be >= 1")
+    if args.time_schedule and not args.max_minutes:
+        p.error("--time-schedule needs --max-minutes")
     return args
 
 
@@ -298,6 +313,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         if state["config"] != config.to_dict():
             raise SystemExit(f"--resume: {run} was trained with another config (variant/size); use a new --out")
     total_steps = state.get("total_steps") or args.steps
+    if total_steps is None and args.time_schedule:
+        total_steps = 10**9  # the clock ends the run
     if total_steps is None:
         total_steps = max(1, args.epochs * (len(source.views()) // (world * args.batch)))
     state.update(
@@ -317,7 +334,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if show_bar:
         from tqdm import tqdm
 
-        bar = tqdm(total=state["total_steps"], initial=state["step"], desc="train", dynamic_ncols=True)
+        total = None if args.time_schedule else state["total_steps"]
+        bar = tqdm(total=total, initial=state["step"], desc="train", dynamic_ncols=True)
     started = time.monotonic()
     base_seconds = float(state["train_seconds"])
     last_ckpt = started
@@ -353,7 +371,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 prefetch_factor=4 if args.workers else None,
             )
             for batch in _batches(loader, device):
-                lr = lr_at(state["step"], state["total_steps"], args.lr, args.warmup)
+                elapsed = base_seconds + time.monotonic() - started
+                progress = elapsed / (args.max_minutes * 60) if args.time_schedule else None
+                lr = lr_at(state["step"], state["total_steps"], args.lr, args.warmup, progress)
                 for group in opt.param_groups:
                     group["lr"] = lr
                 with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
@@ -371,7 +391,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 elapsed = base_seconds + time.monotonic() - started
                 if bar is not None:
                     bar.update(1)
-                    bar.set_postfix({k[:6]: f"{v / n_sum:.3f}" for k, v in sums.items()}, refresh=False)
+                    bar.set_postfix({SHORT.get(k, k): f"{v / n_sum:.3f}" for k, v in sums.items()}, refresh=False)
                 if state["step"] % args.log_every == 0 or state["step"] == state["total_steps"]:
                     if metrics is not None:
                         row = {
@@ -387,7 +407,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                         metrics.write(json.dumps(row) + "\n")
                         metrics.flush()
                     sums, n_sum = {}, 0
-                out_of_time = args.max_minutes is not None and (time.monotonic() - started) > args.max_minutes * 60
+                # A time-budgeted schedule counts the whole run's time (resumes included); otherwise this session's.
+                session = elapsed if args.time_schedule else time.monotonic() - started
+                out_of_time = args.max_minutes is not None and session > args.max_minutes * 60
                 if world > 1:  # all ranks must stop at the same step
                     flag = torch.tensor([float(out_of_time)], device=device)
                     dist.all_reduce(flag, op=dist.ReduceOp.MAX)
