@@ -141,6 +141,19 @@ def load_frame(width: int = 160, height: int = 96, seed: int = 0) -> tuple[np.nd
     return rgb, depth, {"fx": f, "fy": f, "cx": width / 2 - 0.5, "cy": height / 2 - 0.5}
 
 
+Frame = tuple[np.ndarray, np.ndarray, dict[str, float]]
+
+
+def raw_rest_request(frame: Frame | None = None) -> tuple[bytes, dict[str, str]]:
+    """(body, headers) of a raw ``POST /v1/grasps`` (JSON header + raw RGB + raw uint16 depth), built by hand."""
+    rgb, depth, k = frame or load_frame()
+    meta = {"intrinsics": k, "depth_scale": 0.001, "height": rgb.shape[0], "width": rgb.shape[1],
+            "rgb_encoding": "raw", "depth_encoding": "raw", "depth_dtype": "uint16"}  # fmt: skip
+    header = json.dumps(meta).encode()
+    headers = {"Content-Type": "application/octet-stream", "X-Header-Length": str(len(header))}
+    return header + rgb.tobytes() + depth.astype("<u2").tobytes(), headers
+
+
 @dataclass
 class LoadReport:
     """What one load run saw, client side."""

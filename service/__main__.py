@@ -96,11 +96,28 @@ class _Uvicorn(uvicorn.Server):
         yield
 
 
+def load_backend(detector: Any, settings: ServiceSettings) -> Any:
+    """Switch the detector to the configured network runtime (``--backend onnx``: onnxruntime).
+
+    Raises:
+        WeightsLoadError: the ONNX graphs are missing, unreadable or do not fit the model.
+    """
+    if settings.backend != "onnx":
+        return detector
+    from model.onnx_backend import OnnxBackendError, use_onnx_backend
+
+    try:
+        return use_onnx_backend(detector, settings.onnx_dir, threads=settings.num_threads)
+    except OnnxBackendError as err:
+        raise WeightsLoadError(f"onnx backend: {err}") from err
+
+
 async def serve(settings: ServiceSettings, detector: Any) -> int:
     """Run both servers until SIGTERM/SIGINT, then drain. Returns the exit code."""
     from service.core import GraspService
     from service.grpc.server import GrpcServer
     from service.rest.app import create_app
+    from service.security import uvicorn_ssl_options
 
     service = GraspService(detector, settings)
     grpc_server = GrpcServer(service, settings)
@@ -114,6 +131,7 @@ async def serve(settings: ServiceSettings, detector: Any) -> int:
             access_log=False,
             log_config=None,
             timeout_graceful_shutdown=int(max(1, settings.drain_timeout_s)),
+            **uvicorn_ssl_options(settings.tls_cert_file, settings.tls_key_file),
         )
     )
     try:
@@ -165,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_SETTINGS
     configure_logging(settings.log_level)
     try:
-        detector = load_detector(settings)
+        detector = load_backend(load_detector(settings), settings)
     except WeightsLoadError as err:
         sys.stderr.write(f"e3grasp serve: cannot load weights: {err}\n")
         return EXIT_BAD_WEIGHTS

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 # 1280x720 RGB (2.76 MB) + uint16 depth (1.84 MB) = 4.6 MB, over gRPC's 4 MiB default; 32 MiB leaves room
@@ -38,6 +39,10 @@ class ServiceSettings(BaseSettings):
     )
     device: Literal["cpu", "cuda"] = Field("cpu", description="inference device")
     num_threads: int = Field(2, ge=1, le=256, description="torch intra-op threads of the inference worker")
+    backend: Literal["torch", "onnx"] = Field("torch", description="network runtime: torch, or onnxruntime (CPU)")
+    onnx_dir: str | None = Field(
+        None, description="--backend onnx: folder of exported graphs (exported there at start-up when empty)"
+    )
     max_batch_size: int = Field(4, ge=1, le=64, description="most frames per network call")
     max_delay_ms: float = Field(5.0, ge=0, le=10_000, description="batch wait, from its first request")
     max_queue_size: int = Field(32, ge=1, le=100_000, description="waiting frames before 503 / RESOURCE_EXHAUSTED")
@@ -48,6 +53,12 @@ class ServiceSettings(BaseSettings):
     max_image_pixels: int = Field(
         4096 * 4096, ge=64, le=1 << 28, description="largest decoded image (guards PNG/JPEG bombs)"
     )
+    api_key: SecretStr | None = Field(
+        None, description="require this key (REST X-API-Key / gRPC x-api-key); prefer E3GRASP_API_KEY over the flag"
+    )
+    tls_cert_file: str | None = Field(None, description="PEM certificate chain: serve HTTPS and gRPC over TLS")
+    tls_key_file: str | None = Field(None, description="PEM private key of --tls-cert-file")
+    tls_client_ca_file: str | None = Field(None, description="PEM CA bundle: gRPC requires client certificates")
     drain_timeout_s: float = Field(30.0, ge=0, le=3600, description="SIGTERM: wait this long for in-flight work")
     shutdown_delay_s: float = Field(
         0.0, ge=0, le=600, description="SIGTERM: report not-ready but keep serving this long before draining"
@@ -84,6 +95,18 @@ class ServiceSettings(BaseSettings):
             raise ValueError("give either --weights or --random-init, not both")
         if self.http_port == self.grpc_port:
             raise ValueError(f"http_port and grpc_port must differ, both are {self.http_port}")
+        if bool(self.tls_cert_file) != bool(self.tls_key_file):
+            raise ValueError("tls_cert_file and tls_key_file must be given together")
+        if self.tls_client_ca_file and not self.tls_cert_file:
+            raise ValueError("tls_client_ca_file needs tls_cert_file and tls_key_file")
+        for name in ("tls_cert_file", "tls_key_file", "tls_client_ca_file"):
+            path = getattr(self, name)
+            if path and not Path(path).is_file():
+                raise ValueError(f"{name}: {path!r} does not exist or is not a file")
+        if self.api_key is not None and not self.api_key.get_secret_value():
+            raise ValueError("api_key must not be empty (unset it to disable the check)")
+        if self.backend == "onnx" and self.device != "cpu":
+            raise ValueError("backend onnx runs on the CPU; use device cpu or backend torch")
         return self
 
     @property

@@ -14,6 +14,7 @@ from grpc_health.v1.health import aio as health_aio
 from service.config import ServiceSettings
 from service.core import GraspService
 from service.grpc.servicer import GraspDetectionServicer
+from service.security import grpc_interceptors, grpc_server_credentials
 
 READINESS_SERVICE = "e3grasp.v1.GraspDetection"
 
@@ -23,12 +24,14 @@ class GrpcServer:
 
     def __init__(self, service: GraspService, settings: ServiceSettings) -> None:
         limit = settings.max_request_bytes
+        self.settings = settings
         self.server = grpc.aio.server(
+            interceptors=grpc_interceptors(settings.api_key.get_secret_value() if settings.api_key else None),
             options=[
                 ("grpc.max_receive_message_length", limit),
                 ("grpc.max_send_message_length", limit),
                 ("grpc.so_reuseport", 0),  # a busy port must fail the bind, not be shared silently
-            ]
+            ],
         )
         pb_grpc.add_GraspDetectionServicer_to_server(GraspDetectionServicer(service), self.server)
         self.health = health_aio.HealthServicer()
@@ -38,7 +41,12 @@ class GrpcServer:
 
     async def start(self) -> int:
         """Bind and start; liveness SERVING, readiness NOT_SERVING. Returns the bound port."""
-        self.port = self.server.add_insecure_port(self.address)
+        s = self.settings
+        if s.tls_cert_file and s.tls_key_file:
+            creds = grpc_server_credentials(s.tls_cert_file, s.tls_key_file, s.tls_client_ca_file)
+            self.port = self.server.add_secure_port(self.address, creds)
+        else:
+            self.port = self.server.add_insecure_port(self.address)
         if not self.port:
             raise OSError(f"cannot bind gRPC to {self.address}")
         await self.health.set("", health_pb2.HealthCheckResponse.SERVING)

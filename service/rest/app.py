@@ -19,6 +19,7 @@ from service.core import GraspService
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.rest.disconnect import CancelOnDisconnectMiddleware
 from service.rest.routes import demo, detect, health, info, metrics, overlay
+from service.security import install_api_key
 
 log = logging.getLogger("e3grasp.rest")
 
@@ -117,4 +118,6 @@ def create_app(service: GraspService) -> FastAPI:
 
     app.add_middleware(CancelOnDisconnectMiddleware)  # inside the metrics one: cancelled requests count as 499
     app.add_middleware(RequestMetricsMiddleware, service=service, api=app)
+    key = service.settings.api_key
+    install_api_key(app, key.get_secret_value() if key is not None else None)  # outermost: refuse before all
     return app

@@ -85,19 +85,11 @@ def _hold_worker(server) -> threading.Thread:  # noqa: ANN001
     return thread
 
 
-def _raw_rest_body() -> tuple[bytes, dict[str, str]]:
-    rgb, depth, k = soak.load_frame()
-    meta = json.dumps({"intrinsics": k, "depth_scale": 0.001, "height": rgb.shape[0], "width": rgb.shape[1],
-                       "rgb_encoding": "raw", "depth_encoding": "raw", "depth_dtype": "uint16"}).encode()  # fmt: skip
-    headers = {"Content-Type": "application/octet-stream", "X-Header-Length": str(len(meta))}
-    return meta + rgb.tobytes() + depth.tobytes(), headers
-
-
 def test_rest_client_disconnect_leaves_no_work(hold_server) -> None:  # noqa: ANN001
     assert wait_for(lambda: idle(hold_server), timeout_s=20)
     before = computed(hold_server)
     holder = _hold_worker(hold_server)
-    body, headers = _raw_rest_body()
+    body, headers = soak.raw_rest_request()
     with pytest.raises(httpx.ReadTimeout):  # the client gives up and closes the connection mid-request
         httpx.post(f"{hold_server.url}/v1/grasps", content=body, headers=headers, timeout=HOLD_MS / 1000 / 3)
     holder.join(timeout=20)
