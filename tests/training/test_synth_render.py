@@ -108,3 +108,18 @@ def test_missing_mesh_names_file(tmp_path: Path) -> None:
         ObjectLibrary(tmp_path / "cache2", tmp_path / "objects2.json").mesh(4)
     with pytest.raises(ObjectLibraryError, match="missing.json"):
         ObjectLibrary(tmp_path / "c", tmp_path / "missing.json")
+
+
+def test_depth_noise_model() -> None:
+    from training.synth.noise import add_depth_noise
+
+    depth = np.full((60, 80), 0.6)
+    depth[:, 40:] = 0.4  # a 20 cm step: an edge
+    depth[0, 0] = 0.0  # invalid stays invalid
+    noisy = add_depth_noise(depth, np.random.default_rng(0))
+    assert noisy[0, 0] == 0.0
+    flat = noisy[5:-5, 5:30]
+    assert 0.0005 < np.std(flat - 0.6) < 0.002  # σ(0.6 m) = 1 mm + 1.9 mm · 0.04 ≈ 1.08 mm
+    edge = noisy[:, 39:41]
+    assert 0.2 < np.mean(edge == 0) < 0.8  # about half the edge pixels become holes
+    assert np.mean(noisy[5:-5, 5:30] == 0) == 0.0
