@@ -118,14 +118,25 @@ def export_run(run: Path, out_dir: Path, name: str | None = None, half: bool = T
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI entry point: ``e3grasp export --run RUN --out DIR [--name N] [--fp32]``."""
+    """CLI entry point: ``e3grasp export --run RUN --out DIR [--name N] [--fp32]``.
+
+    ``e3grasp export --format onnx --out DIR [--weights W]`` hands over to ``model.onnx_export``.
+    """
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--format", choices=("safetensors", "onnx"), default="safetensors")
+    fmt, rest = pre.parse_known_args(list(sys.argv[1:] if argv is None else argv))
+    if fmt.format == "onnx":
+        from model.onnx_export import main as export_onnx_main
+
+        return export_onnx_main(rest)
     p = argparse.ArgumentParser(prog="e3grasp export", description="Export a training run to shipped weights.")
     p.add_argument("--run", required=True, type=Path, help="training run directory")
     p.add_argument("--out", required=True, type=Path, help="output directory (e.g. model/weights/)")
     p.add_argument("--name", default=None, help="file stem (default e3gnet-<variant>)")
     p.add_argument("--fp32", action="store_true", help="store float32 (default float16 storage)")
     p.add_argument("--note", default="", help="free text for the card (data recipe, caveats)")
-    args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
+    p.add_argument("--format", choices=("safetensors", "onnx"), default="safetensors", help="onnx: model/onnx_export")
+    args = p.parse_args(rest)
     try:
         card = export_run(args.run, args.out, args.name, half=not args.fp32, note=args.note)
     except ValueError as exc:

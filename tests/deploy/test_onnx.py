@@ -23,7 +23,6 @@ from model.onnx_export import (
     OnnxExportError,
     compare_with_torch,
     export_onnx,
-    main,
 )
 from model.types import FrameRequest
 
@@ -36,10 +35,13 @@ TOLERANCE = 1e-4  # the issue's bar for max |onnxruntime - torch|
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One export through the CLI entry point (the exporter takes seconds: share it)."""
+    """One export through ``e3grasp export --format onnx`` (the exporter takes seconds: share it)."""
+    from e3grasp.cli import main as e3grasp_main
+
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("onnx")
-    code = main(["--out", str(out), "--random-init", "--variant", "tiny", "--input-size", "160x96"])
+    argv = ["export", "--format", "onnx", "--out", str(out), "--random-init", "--variant", "tiny", "--input-size"]
+    code = e3grasp_main([*argv, "160x96"])
     assert code == 0
     return out
 
