@@ -66,7 +66,7 @@ USER 10001:10001
 EXPOSE 8000 50051
 # Readiness through the real client (REST /readyz); the long start period covers warm-up.
 HEALTHCHECK --interval=15s --timeout=5s --start-period=90s --retries=3 \
-    CMD ["e3grasp-client", "probe", "--url", "http://127.0.0.1:8000", "--timeout-s", "4"]
+    CMD ["e3grasp-client", "probe", "http://127.0.0.1:8000", "--n", "1", "--timeout-s", "4"]
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["e3grasp", "serve"]
 CMD []

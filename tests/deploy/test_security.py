@@ -7,11 +7,13 @@ cost down on 2 cores; the certificate is a throwaway self-signed one made with `
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 import ssl
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -201,3 +203,24 @@ def test_pickle_guard_catches_planted_usage(tmp_path: Path) -> None:
     (bad / "evil.py").write_text("import pickle\nx = np.load(p, allow_pickle=True)\nw = torch.load(f)\n")
     hits = unsafe_loading_sites(tmp_path)
     assert len(hits) == 3 and hits[0].startswith("model/evil.py:1")
+
+
+# ------------------------------------------------------------------ the image's HEALTHCHECK, run for real
+def healthcheck_command(url: str) -> list[str]:
+    """The CPU Dockerfile's HEALTHCHECK CMD with its URL pointed at ``url``."""
+    text = (REPO / "docker" / "Dockerfile").read_text()
+    cmd = json.loads(text.split("HEALTHCHECK", 1)[1].split("CMD", 1)[1].splitlines()[0])
+    assert cmd[:2] == ["e3grasp-client", "probe"]
+    exe = str(Path(sys.executable).parent / cmd[0])
+    return [exe, *[url if a.startswith("http://127.0.0.1") else a for a in cmd[1:]]]
+
+
+def test_image_healthcheck_passes_with_the_servers_key(secure_server, tls_files, https) -> None:  # noqa: ANN001, ARG001
+    cmd = healthcheck_command(f"https://localhost:{secure_server.http_port}")
+    env = {**os.environ, "SSL_CERT_FILE": str(tls_files[0])}
+    env.pop("E3GRASP_API_KEY", None)
+    without = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+    assert without.returncode == 1 and "model info" in json.loads(without.stdout)["failure"]
+    ok = subprocess.run(cmd, env={**env, "E3GRASP_API_KEY": API_KEY}, capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert json.loads(ok.stdout)["ready"] is True

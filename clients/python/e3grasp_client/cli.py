@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -54,8 +55,10 @@ def probe(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
     """Run the probe; returns (exit code, report)."""
     rest = args.target.startswith(("http://", "https://"))
     retry = RetryPolicy(max_attempts=1)
+    # The server's own key (E3GRASP_API_KEY), so a container HEALTHCHECK works with auth on (REST only).
+    key = os.environ.get("E3GRASP_API_KEY")
     client: GraspClient | GraspGrpcClient = (
-        GraspClient(args.target, timeout_s=args.timeout_s, retry=retry)
+        GraspClient(args.target, timeout_s=args.timeout_s, retry=retry, headers={"X-API-Key": key} if key else None)
         if rest
         else GraspGrpcClient(args.target, timeout_s=args.timeout_s, retry=retry)
     )
