@@ -12,6 +12,10 @@ subprocess:
 * ``throughput``: requests/s at concurrency 1, 4 and 16 (gRPC unary, one client per thread) with
   batching on (``--max-batch-size``, ``--max-delay-ms``) and off, plus the mean batch size from /metrics.
 
+All paths are measured round-robin (one call of each per round) and batching off/on alternate, so
+load from other processes drifting over the run hits every path alike; on a shared machine, still
+read the numbers as ratios.
+
 Targets (issue 5): REST raw and multipart overhead <= 5 ms p50, gRPC <= 3 ms p50, batching never
 lowers throughput. Prints one JSON object.
 """
@@ -99,18 +103,12 @@ class ServeProcess:
         self.log.close()
 
 
-def _measure(call: Callable[[], DetectResult], runs: int, warmup: int) -> tuple[list[float], list[float]]:
-    """Client latencies and per-request overheads (latency minus server compute), in ms."""
-    for _ in range(warmup):
-        call()
-    latencies, overheads = [], []
-    for _ in range(runs):
-        started = time.perf_counter()
-        result = call()
-        ms = (time.perf_counter() - started) * 1000.0
-        latencies.append(ms)
-        overheads.append(ms - result.timings.get("inference", 0.0))
-    return latencies, overheads
+def _timed(call: Callable[[], DetectResult | None]) -> tuple[float, float]:
+    """(client latency, latency minus the server's compute for this request), in ms."""
+    started = time.perf_counter()
+    result = call()
+    ms = (time.perf_counter() - started) * 1000.0
+    return ms, ms - (result.timings.get("inference", 0.0) if result is not None else 0.0)
 
 
 class PingPongStream:
@@ -135,35 +133,76 @@ class PingPongStream:
             pass
 
 
-def transport_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace, baseline_p50: float) -> dict:
+def build_detector(args: argparse.Namespace) -> Any:
+    import torch
+
+    from model.detector import GraspDetector
+
+    torch.set_num_threads(args.threads)
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    if args.weights:
+        return GraspDetector.from_weights(args.weights, device=args.device, input_size=(w, h))
+    return GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
+
+
+def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) -> dict[str, Any]:
+    """In-process and every transport path, measured round-robin (one call each per round) so that load
+    from other processes on the machine hits all paths alike."""
     rgb, depth, k = frame
-    kwargs = {"top_k": 50}
-    out: dict[str, Any] = {}
+    detector = build_detector(args)
     no_retry = RetryPolicy(max_attempts=1)
-    for transport in ("raw", "multipart", "json"):
-        with GraspClient(server.url, transport=transport, timeout_s=120, retry=no_retry) as client:
-            lat, over = _measure(lambda c=client: c.detect(rgb, depth, k, **kwargs), args.runs, args.warmup)
-        out[f"rest_{transport}"] = (lat, over)
-    with GraspGrpcClient(server.target, timeout_s=120, retry=no_retry) as client:
-        request = build_request(rgb, depth, k, **kwargs)
-        out["grpc_unary"] = _measure(lambda: client.detect_request(request), args.runs, args.warmup)
-        stream = PingPongStream(client, request)
-        out["grpc_stream"] = _measure(stream, args.runs, args.warmup)
+    rest = {
+        t: GraspClient(server.url, transport=t, timeout_s=300, retry=no_retry) for t in ("raw", "multipart", "json")
+    }
+    grpc_client = GraspGrpcClient(server.target, timeout_s=300, retry=no_retry)
+    request = build_request(rgb, depth, k, top_k=50)
+    stream = PingPongStream(grpc_client, request)
+
+    def local() -> None:
+        detector.detect(rgb, depth, k, options=None)
+
+    calls: dict[str, Callable[[], DetectResult | None]] = {
+        "in_process": local,
+        **{f"rest_{t}": (lambda c=c: c.detect(rgb, depth, k, top_k=50)) for t, c in rest.items()},
+        "grpc_unary": lambda: grpc_client.detect_request(request),
+        "grpc_stream": stream,
+    }
+    # The first ~10 calls in a fresh process are up to 50x slower (oneDNN primitive creation); the
+    # server already did its warm-up, so the in-process baseline gets one too.
+    detector.warmup([1])
+    for _ in range(10):
+        local()
+    samples: dict[str, list[tuple[float, float]]] = {name: [] for name in calls}
+    try:
+        for round_ in range(args.warmup + args.runs):
+            for name, call in calls.items():
+                timing = _timed(call)
+                if round_ >= args.warmup:
+                    samples[name].append(timing)
+    finally:
         stream.close()
-    report = {}
-    for name, (lat, over) in out.items():
-        s, o = _stats(lat), _stats(over)
+        grpc_client.close()
+        for c in rest.values():
+            c.close()
+    base = _stats([lat for lat, _ in samples["in_process"]])
+    report: dict[str, Any] = {
+        "in_process": {"latency_ms_p50": base["p50"], "latency_ms_p99": base["p99"], "model_id": detector.model_id}
+    }
+    for name, values in samples.items():
+        if name == "in_process":
+            continue
+        lat, over = _stats([v[0] for v in values]), _stats([v[1] for v in values])
         report[name] = {
-            "latency_ms_p50": s["p50"],
-            "latency_ms_p99": s["p99"],
-            "overhead_ms_p50": o["p50"],
-            "overhead_ms_p99": o["p99"],
-            "vs_in_process_ms_p50": round(s["p50"] - baseline_p50, 3),
+            "latency_ms_p50": lat["p50"],
+            "latency_ms_p99": lat["p99"],
+            "overhead_ms_p50": over["p50"],
+            "overhead_ms_p99": over["p99"],
+            "vs_in_process_ms_p50": round(lat["p50"] - base["p50"], 3),
         }
     return report
 
 
-def _run_level(server: ServeProcess, request: Any, concurrency: int, total: int) -> dict[str, Any]:
+def _run_level(server: ServeProcess, request: Any, concurrency: int, total: int) -> dict[str, float]:
     """``total`` requests from ``concurrency`` threads (one channel each); rps, latency, mean batch size."""
     clients = [GraspGrpcClient(server.target, timeout_s=300) for _ in range(concurrency)]
     for c in clients:  # connect and warm each channel
@@ -195,42 +234,31 @@ def _run_level(server: ServeProcess, request: Any, concurrency: int, total: int)
         c.close()
     s = _stats(latencies)
     return {
-        "requests": total,
-        "rps": round(total / elapsed, 3),
+        "rps": total / elapsed,
         "latency_ms_p50": s["p50"],
         "latency_ms_p99": s["p99"],
-        "mean_batch_size": round((frames1 - frames0) / max(batches1 - batches0, 1), 3),
+        "mean_batch_size": (frames1 - frames0) / max(batches1 - batches0, 1),
     }
 
 
-def throughput(server: ServeProcess, frame: tuple, levels: list[int], per_level: int) -> dict[str, Any]:
+def throughput(servers: dict[str, ServeProcess], frame: tuple, args: argparse.Namespace) -> dict[str, Any]:
+    """Requests/s per concurrency level; batching off and on alternate (``--repeats`` times) and the
+    repeats are averaged, so slow drifts in machine load do not favour either."""
     rgb, depth, k = frame
     request = build_request(rgb, depth, k, top_k=50)
-    return {f"c{c}": _run_level(server, request, c, max(per_level, 2 * c)) for c in levels}
-
-
-def in_process(args: argparse.Namespace, frame: tuple) -> dict[str, float]:
-    import torch
-
-    from model.detector import GraspDetector
-
-    torch.set_num_threads(args.threads)
-    w, h = (int(x) for x in args.size.lower().split("x"))
-    detector = (
-        GraspDetector.from_weights(args.weights, device=args.device, input_size=(w, h))
-        if args.weights
-        else GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
-    )
-    rgb, depth, k = frame
-    for _ in range(args.warmup):
-        detector.detect(rgb, depth, k)
-    times = []
-    for _ in range(args.runs):
-        t0 = time.perf_counter()
-        detector.detect(rgb, depth, k)
-        times.append((time.perf_counter() - t0) * 1000.0)
-    s = _stats(times)
-    return {"latency_ms_p50": s["p50"], "latency_ms_p99": s["p99"], "model_id": detector.model_id}
+    out: dict[str, Any] = {name: {} for name in servers}
+    for concurrency in (int(c) for c in args.concurrency.split(",")):
+        total = max(args.throughput_requests, 2 * concurrency)
+        runs: dict[str, list[dict[str, float]]] = {name: [] for name in servers}
+        for _ in range(args.repeats):
+            for name, server in servers.items():
+                runs[name].append(_run_level(server, request, concurrency, total))
+        for name, values in runs.items():
+            out[name][f"c{concurrency}"] = {
+                "requests": total * args.repeats,
+                **{key: round(float(np.mean([v[key] for v in values])), 3) for key in values[0]},
+            }
+    return out
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -242,24 +270,21 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "threads": args.threads,
         "device": args.device,
         "runs": args.runs,
+        "batching": {"max_batch_size": args.max_batch_size, "max_delay_ms": args.max_delay_ms},
     }
-    # The baseline runs alone first: no server warm-up may share the cores with it.
-    report["in_process"] = in_process(args, frame)
-    off = ServeProcess(args, max_batch_size=1, max_delay_ms=0)
+    servers = {
+        "batching_off": ServeProcess(args, max_batch_size=1, max_delay_ms=0),
+        "batching_on": ServeProcess(args, max_batch_size=args.max_batch_size, max_delay_ms=args.max_delay_ms),
+    }
     try:
-        off.wait_ready()
-        report.update(transport_paths(off, frame, args, report["in_process"]["latency_ms_p50"]))
-        levels = [int(c) for c in args.concurrency.split(",")]
-        report["throughput"] = {"batching_off": throughput(off, frame, levels, args.throughput_requests)}
+        for server in servers.values():
+            server.wait_ready()
+        # Latency paths use the batching-off server: no batching delay is counted as transport overhead.
+        report.update(latency_paths(servers["batching_off"], frame, args))
+        report["throughput"] = throughput(servers, frame, args)
     finally:
-        off.stop()
-    on = ServeProcess(args, max_batch_size=args.max_batch_size, max_delay_ms=args.max_delay_ms)
-    try:
-        on.wait_ready()
-        report["throughput"]["batching_on"] = throughput(on, frame, levels, args.throughput_requests)
-    finally:
-        on.stop()
-    report["batching"] = {"max_batch_size": args.max_batch_size, "max_delay_ms": args.max_delay_ms}
+        for server in servers.values():
+            server.stop()
     tp = report["throughput"]
     report["targets"] = {
         "rest_raw_overhead_ms_p50_le_5": report["rest_raw"]["overhead_ms_p50"] <= 5.0,
@@ -284,6 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--concurrency", default="1,4,16", help="throughput levels")
     p.add_argument("--throughput-requests", type=int, default=32, help="requests per level (>= 2 x level)")
+    p.add_argument("--repeats", type=int, default=2, help="alternating off/on repeats per throughput level")
     p.add_argument("--max-batch-size", type=int, default=4, help="batching-on server")
     p.add_argument("--max-delay-ms", type=float, default=5.0, help="batching-on server")
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
