@@ -144,7 +144,9 @@ class GraspService:
         # the batcher refuses once it is closed.
         if not self.warm:
             raise NotReady("server is warming up")
-        deadline_s = timeout_s or raw.timeout_s or self.settings.request_timeout_ms / 1000.0
+        if timeout_s is None:
+            timeout_s = raw.timeout_s if raw.timeout_s is not None else self.settings.request_timeout_ms / 1000.0
+        deadline_s = timeout_s
         if raw.needs_codec:
             decoded = await asyncio.to_thread(decode_frame, raw, max_pixels=self.settings.max_image_pixels)
         else:

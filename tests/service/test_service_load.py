@@ -17,7 +17,7 @@ import grpc
 import httpx
 import pytest
 from conftest import Served
-from e3grasp_client import GraspClient, GraspGrpcClient, RetryPolicy
+from e3grasp_client import Frame, GraspClient, GraspGrpcClient, RetryPolicy
 from e3grasp_client._grpc import build_request
 from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
 
@@ -145,6 +145,18 @@ def test_expired_request_is_not_computed(slow_server: Served, scene):
     time.sleep(0.2)  # let the server finish its bookkeeping of the aborted RPC
     assert slow_server.metric("e3grasp_batch_size_count") - batches_before == 1  # only the running one
     assert slow_server.metric("e3grasp_requests_expired_total") - expired_before == 2
+
+
+def test_stream_skips_to_the_latest_frame(slow_server: Served, scene):
+    rgb, depth, k = scene
+    frames = [Frame(rgb, depth, k, request_id=str(i), options={"top_k": 2}) for i in range(4)]
+    with GraspGrpcClient(slow_server.target) as client:
+        results = list(client.stream(frames, timeout_s=30))  # all 4 are sent within the first 1.2 s batch
+    answered = [r.request_id for r in results]
+    dropped = [d for r in results for d in r.dropped_request_ids]
+    assert answered[0] == "0" and answered[-1] == "3"  # the newest frame is always answered
+    assert dropped and sorted(answered + dropped) == ["0", "1", "2", "3"]  # each frame answered or reported
+    assert all(r.ok for r in results)
 
 
 def test_sigterm_with_requests_in_flight_loses_none(slow_server: Served, scene):
