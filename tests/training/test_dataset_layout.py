@@ -89,7 +89,9 @@ def test_load_grasps_matches_labels(written) -> None:
         assert sel.sum() == len(ip)
         expected_total += len(ip)
         pose = obj_to_cam[k]
-        assert np.allclose(grasps.translations[sel], labels.points[ip] @ pose[:3, :3].T + pose[:3, 3], atol=1e-6)
+        # GraspNet's grasp point: the stored jaw line moved back by depth along the approach.
+        t_obj = labels.points[ip] - labels.depths[idp][:, None] * rot[ip, ia][:, :, 0]
+        assert np.allclose(grasps.translations[sel], t_obj @ pose[:3, :3].T + pose[:3, 3], atol=1e-6)
         assert np.allclose(grasps.rotations[sel], pose[:3, :3] @ rot[ip, ia], atol=1e-6)
         assert np.allclose(grasps.scores[sel], 1.1 - labels.friction[ip], atol=1e-6)
         assert np.allclose(grasps.widths[sel], labels.widths[ip], atol=1e-7)

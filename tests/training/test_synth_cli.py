@@ -83,11 +83,13 @@ def test_writes_graspnet_layout(dataset: tuple[Path, Path]) -> None:
     assert len(set(np.unique(view.segmentation)) - {0}) >= 1  # objects are in view
     grasps = ds.load_grasps(0, 0)
     assert len(grasps) > 0 and set(np.unique(grasps.object_ids)) <= set(SIZES)
-    # Ground-truth grasp points sit inside the boxes: within half the box diagonal of the object centre.
+    # The jaw lines (grasp point + depth along the approach, GraspNet's convention) sit inside the boxes:
+    # within half the box diagonal of the object centre.
+    jaw_lines = grasps.translations + grasps.depths[:, None] * grasps.approaches
     for k, object_id in enumerate(ds.load_view(0, 0).object_ids):
         sel = grasps.object_ids == object_id
         centre = ds.load_view(0, 0).object_poses[k][:3, 3]
-        assert np.all(np.linalg.norm(grasps.translations[sel] - centre, axis=1) <= np.linalg.norm(SIZES[object_id]) / 2)
+        assert np.all(np.linalg.norm(jaw_lines[sel] - centre, axis=1) <= np.linalg.norm(SIZES[object_id]) / 2)
     info = json.loads((base / "a" / "scenes" / "scene_0000" / "e3grasp_scene.json").read_text())
     assert info["split"] == "train" and info["config"]["views"] == 2
 
