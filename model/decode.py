@@ -3,7 +3,8 @@
 Per region centre (u, v, z, θ) the regional head scores every (γ, β) anchor; the ``anchors_per_region``
 best anchors (|γ| ≤ ``gamma_limit_deg``) become grasps:
 
-    θ' = θ + dθ,  R = R0(θ') · Rz(γ) · Ry(β),  t = backproject(u, v, z) + (dx, dy, dz),  width = σ(w) · stroke
+    θ' = θ + dθ,  R = R0(θ') · Rz(γ) · Ry(β),  jaw line = backproject(u, v, z) + (dx, dy, dz),
+    t = jaw line − depth · approach,  width = σ(w) · stroke
 
 Score = sqrt(σ(rotation logit) · location-heatmap probability): the geometric mean keeps the score in
 [0, 1] and lets both the "where" (global heatmap) and the "how" (rotation heatmap) rank a grasp.
@@ -63,7 +64,7 @@ def decode_grasps(
     uv, z = outputs["center_uv"].float(), outputs["center_z"].float()
     fx, fy, cx, cy = (intrinsics[:, i].view(-1, 1) for i in range(4))
     centre = torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], dim=-1)  # (B, K, 3)
-    position = centre[:, :, None, :] + offset
+    jaw_line = centre[:, :, None, :] + offset  # where the fingers close
     theta = outputs["center_theta"].float()[..., None] + dtheta
     heat = outputs["center_heat"].float()[..., None].clamp(0, 1)
     score = torch.sqrt(top_prob * heat)
@@ -76,11 +77,13 @@ def decode_grasps(
         rot = angles_to_rotation(
             theta[i].reshape(-1).cpu()[keep].double().numpy(), g_all[idx].numpy(), b_all[idx].numpy()
         )
+        # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
+        position = jaw_line[i].reshape(-1, 3).cpu()[keep].double().numpy() - config.gripper.grasp_depth * rot[:, :, 0]
         results.append(
             Grasps(
                 scores=score[i].reshape(-1).cpu()[keep].double().numpy(),
                 widths=width[i].reshape(-1).cpu()[keep].double().numpy(),
-                translations=position[i].reshape(-1, 3).cpu()[keep].double().numpy(),
+                translations=position,
                 rotations=rot,
                 heights=config.gripper.finger_height,
                 depths=config.gripper.grasp_depth,

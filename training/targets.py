@@ -107,7 +107,11 @@ def project_grasps(
     """
     height, width = image_size
     stride = config.head.head_stride
+    # The network locates the jaw line (where the fingers close: t + depth·approach, GraspNet's convention),
+    # which does not depend on the label's depth; decoding steps back by the output depth (model/decode.py).
     t = np.asarray(grasps.translations, dtype=np.float64).reshape(-1, 3)
+    if len(t):
+        t = t + np.asarray(grasps.depths, dtype=np.float64)[:, None] * np.asarray(grasps.rotations)[:, :, 0]
     z = t[:, 2]
     safe_z = np.where(z > 1e-6, z, 1.0)
     u = t[:, 0] / safe_z * intrinsics.fx + intrinsics.cx

@@ -17,8 +17,9 @@ TCFG = TargetConfig()
 
 
 def one_grasp(theta_deg: float, gamma_deg: float, beta_deg: float, t=(0.05, -0.02, 0.5), width=0.06) -> Grasps:
+    """A grasp whose jaw line (t + depth·approach, what the targets locate) is at ``t``: depth 0."""
     rot = angles_to_rotation(*(np.deg2rad([a]) for a in (theta_deg, gamma_deg, beta_deg)))
-    return Grasps([0.9], [width], np.array([t]), rot)
+    return Grasps([0.9], [width], np.array([t]), rot, depths=0.0)
 
 
 def plane(z: float = 0.49) -> np.ndarray:
@@ -84,6 +85,13 @@ def test_far_or_misaligned_regions_get_no_labels():
     turned = region_targets(labels, region_at_cell(130), K, CONFIG, TCFG)
     for r in (far, turned):
         assert r["rotation"].max() == 0.0 and not r["refine_mask"].any()
+
+
+def test_targets_locate_the_jaw_line_not_the_grasp_point():
+    deep = Grasps([0.9], [0.06], np.array([(0.05, -0.02, 0.48)]), one_grasp(0, 0, 0).rotations, depths=0.02)
+    labels = project_grasps(deep, K, (96, 160), CONFIG)
+    # Top-down grasp: the jaw line is 2 cm further along the camera z than the grasp point.
+    np.testing.assert_allclose(labels.t, [[0.05, -0.02, 0.50]], atol=1e-9)
 
 
 def test_build_targets_samples_k_regions_mostly_on_positives():
