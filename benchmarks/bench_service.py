@@ -32,6 +32,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -158,8 +159,13 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
     request = build_request(rgb, depth, k, top_k=50)
     stream = PingPongStream(grpc_client, request)
 
+    # The baseline runs in one worker thread, as the service's batcher runs the detector: measured here,
+    # the same detect call is ~3x slower from the main thread of a loaded 2-core box (63 vs 23 ms p50
+    # at 160x96, interleaved), which would flatter every transport path.
+    worker = ThreadPoolExecutor(max_workers=1)
+
     def local() -> None:
-        detector.detect(rgb, depth, k, options=None)
+        worker.submit(detector.detect, rgb, depth, k).result()
 
     calls: dict[str, Callable[[], DetectResult | None]] = {
         "in_process": local,
@@ -169,7 +175,7 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
     }
     # The first ~10 calls in a fresh process are up to 50x slower (oneDNN primitive creation); the
     # server already did its warm-up, so the in-process baseline gets one too.
-    detector.warmup([1])
+    worker.submit(detector.warmup, [1]).result()
     for _ in range(10):
         local()
     samples: dict[str, list[tuple[float, float]]] = {name: [] for name in calls}
@@ -181,6 +187,7 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
                     samples[name].append(timing)
     finally:
         stream.close()
+        worker.shutdown()
         grpc_client.close()
         for c in rest.values():
             c.close()
