@@ -224,3 +224,71 @@ def test_image_healthcheck_passes_with_the_servers_key(secure_server, tls_files,
     ok = subprocess.run(cmd, env={**env, "E3GRASP_API_KEY": API_KEY}, capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0, ok.stdout + ok.stderr
     assert json.loads(ok.stdout)["ready"] is True
+
+
+# ------------------------------------------------------------------ mutual TLS (in-process gRPC server, no model)
+def _openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def mtls_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("mtls")
+    f = {n: d / f"{n}.pem" for n in ("ca", "ca_key", "server", "server_key", "client", "client_key")}
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(f["ca_key"]), "-out", str(f["ca"]),
+             "-days", "1", "-subj", "/CN=e3grasp-test-ca")  # fmt: skip
+    for who, cn in (("server", "localhost"), ("client", "robot-1")):
+        csr = d / f"{who}.csr"
+        _openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", str(f[f"{who}_key"]), "-out", str(csr),
+                 "-subj", f"/CN={cn}", "-addext", f"subjectAltName=DNS:{cn}")  # fmt: skip
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(f["ca"]), "-CAkey", str(f["ca_key"]),
+                 "-CAcreateserial", "-out", str(f[who]), "-days", "1", "-copy_extensions", "copy")  # fmt: skip
+    return f
+
+
+def test_grpc_mutual_tls_requires_a_client_certificate(mtls_files: dict[str, Path]) -> None:
+    import asyncio
+
+    from grpc_health.v1.health import aio as health_aio
+
+    from service.security import grpc_server_credentials
+
+    f = mtls_files
+
+    async def scenario() -> tuple[grpc.StatusCode | None, int]:
+        server = grpc.aio.server()
+        health = health_aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(health, server)
+        creds = grpc_server_credentials(str(f["server"]), str(f["server_key"]), str(f["ca"]))
+        port = server.add_secure_port("127.0.0.1:0", creds)
+        await server.start()
+        await health.set("", health_pb2.HealthCheckResponse.SERVING)
+        ca = f["ca"].read_bytes()
+        target = f"localhost:{port}"
+        try:
+            refused = None
+            async with grpc.aio.secure_channel(target, grpc.ssl_channel_credentials(ca)) as anonymous:
+                try:
+                    await health_pb2_grpc.HealthStub(anonymous).Check(health_pb2.HealthCheckRequest(), timeout=5)
+                except grpc.aio.AioRpcError as err:
+                    refused = err.code()
+            client_creds = grpc.ssl_channel_credentials(ca, f["client_key"].read_bytes(), f["client"].read_bytes())
+            async with grpc.aio.secure_channel(target, client_creds) as mutual:
+                reply = await health_pb2_grpc.HealthStub(mutual).Check(health_pb2.HealthCheckRequest(), timeout=5)
+            return refused, reply.status
+        finally:
+            await server.stop(0)
+
+    refused, status = asyncio.run(scenario())
+    assert refused == grpc.StatusCode.UNAVAILABLE  # handshake fails without a client certificate
+    assert status == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_tls_files_are_checked(tmp_path: Path) -> None:
+    from service.security import TlsConfigError, grpc_server_credentials, uvicorn_ssl_options
+
+    with pytest.raises(TlsConfigError, match="tls_cert_file"):
+        grpc_server_credentials(str(tmp_path / "nope.pem"), str(tmp_path / "nope.key"))
+    with pytest.raises(TlsConfigError, match="together"):
+        uvicorn_ssl_options(str(tmp_path / "a.pem"), None)
+    assert uvicorn_ssl_options(None, None) == {}
