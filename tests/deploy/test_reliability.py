@@ -45,7 +45,7 @@ def idle(server) -> bool:  # noqa: ANN001
 
 @pytest.mark.slow
 def test_load_across_both_transports(load_server) -> None:  # noqa: ANN001
-    soak.run_load(load_server.url, load_server.target, 48, 8)  # warm the allocator and both client paths
+    soak.run_load(load_server.url, load_server.target, 64, CONCURRENCY)  # warm allocator, batch sizes, both paths
     rss_before = load_server.rss_mb()
     frames_before = computed(load_server)
     report = soak.run_load(load_server.url, load_server.target, LOAD_REQUESTS, CONCURRENCY,
