@@ -292,3 +292,19 @@ def test_tls_files_are_checked(tmp_path: Path) -> None:
     with pytest.raises(TlsConfigError, match="together"):
         uvicorn_ssl_options(str(tmp_path / "a.pem"), None)
     assert uvicorn_ssl_options(None, None) == {}
+
+
+def test_grpc_client_speaks_tls_and_sends_the_key(secure_server, tls_files, https) -> None:  # noqa: ANN001, ARG001
+    from e3grasp_client import GraspGrpcClient, ServerError
+
+    rgb, depth, k = soak.load_frame()
+    target, ca = f"localhost:{secure_server.grpc_port}", tls_files[0].read_bytes()
+    with GraspGrpcClient(target, root_certificates=ca, api_key=API_KEY, retry=soak.NO_RETRY) as client:
+        assert client.is_ready()
+        assert client.model_info()["model_id"].endswith("+onnx")
+        assert client.detect(rgb, depth, k).model_id.endswith("+onnx")
+        results = list(client.stream([{"rgb": rgb, "depth": depth, "intrinsics": k}]))
+        assert len(results) == 1 and results[0].error is None
+    with GraspGrpcClient(target, root_certificates=ca, retry=soak.NO_RETRY) as keyless:
+        with pytest.raises(ServerError, match="UNAUTHENTICATED"):
+            keyless.detect(rgb, depth, k)

@@ -14,6 +14,7 @@ import grpc
 import numpy as np
 from google.protobuf import json_format
 
+from e3grasp_client._auth import ApiKeyInterceptor, open_channel
 from e3grasp_client._errors import (
     DeadlineExceeded,
     E3GraspError,
@@ -201,6 +202,9 @@ class GraspGrpcClient:
         timeout_s: default per-call deadline, propagated to the server.
         retry: retry policy for RESOURCE_EXHAUSTED-with-retry-after and UNAVAILABLE.
         max_message_bytes: client-side send/receive limit.
+        api_key: sent as ``x-api-key`` metadata on every call (servers started with ``E3GRASP_API_KEY``).
+        tls: connect over TLS with the system's CA roots (also implied by a ``grpcs://`` prefix).
+        root_certificates: PEM CA bundle to trust instead (implies TLS), e.g. a self-signed server cert.
 
     Example:
         >>> with GraspGrpcClient("localhost:50051") as client:  # doctest: +SKIP
@@ -215,16 +219,21 @@ class GraspGrpcClient:
         timeout_s: float = 10.0,
         retry: RetryPolicy | None = None,
         max_message_bytes: int = CLIENT_MAX_MESSAGE_BYTES,
+        api_key: str | None = None,
+        tls: bool = False,
+        root_certificates: bytes | None = None,
     ) -> None:
-        self.target = target.removeprefix("grpc://")
+        tls = tls or target.startswith("grpcs://")
+        self.target = target.removeprefix("grpc://").removeprefix("grpcs://")
         self.timeout_s = timeout_s
         self.retry = retry or RetryPolicy()
-        self._channel = grpc.insecure_channel(
-            self.target,
-            options=[
-                ("grpc.max_send_message_length", max_message_bytes),
-                ("grpc.max_receive_message_length", max_message_bytes),
-            ],
+        options = [
+            ("grpc.max_send_message_length", max_message_bytes),
+            ("grpc.max_receive_message_length", max_message_bytes),
+        ]
+        self._raw_channel = open_channel(self.target, options, tls=tls, root_certificates=root_certificates)
+        self._channel = (
+            grpc.intercept_channel(self._raw_channel, ApiKeyInterceptor(api_key)) if api_key else self._raw_channel
         )
         self._stub = pb_grpc.GraspDetectionStub(self._channel)
         self._health = self._channel.unary_unary(
@@ -236,7 +245,7 @@ class GraspGrpcClient:
     # ----------------------------------------------------------------- lifecycle
     def close(self) -> None:
         """Close the channel."""
-        self._channel.close()
+        self._raw_channel.close()
 
     def __enter__(self) -> GraspGrpcClient:
         return self
