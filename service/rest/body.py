@@ -19,11 +19,12 @@ import json
 import math
 from typing import Any
 
-from fastapi import HTTPException, Request
+from fastapi import Request
 from pydantic import BaseModel, ValidationError
 
 from service.errors import InvalidInput, PayloadTooLarge
 from service.frames import MASK_FIELDS, RawFrame
+from service.rest.multipart import parse_multipart
 from service.rest.schemas import FrameJSON, FrameMeta
 
 HEADER_LENGTH = "x-header-length"
@@ -52,9 +53,7 @@ async def read_capped_body(request: Request, limit: int) -> bytes:
         if size > limit:
             raise too_large
         chunks.append(chunk)
-    body = b"".join(chunks)
-    request._body = body  # starlette's own cache: lets request.form() parse what we already read
-    return body
+    return b"".join(chunks)
 
 
 def _validation_error(err: ValidationError, prefix: str = "") -> InvalidInput:
@@ -76,7 +75,7 @@ def _parse_model(model: type[BaseModel], data: bytes | str, field: str) -> Any:
         raise _validation_error(err) from None
 
 
-def _frame(meta: FrameMeta, rgb: bytes, depth: bytes, masks: dict[str, bytes]) -> RawFrame:
+def _frame(meta: FrameMeta, rgb: bytes | memoryview, depth: bytes | memoryview, masks: dict) -> RawFrame:
     return RawFrame(
         rgb=rgb,
         depth=depth,
@@ -96,25 +95,14 @@ def _frame(meta: FrameMeta, rgb: bytes, depth: bytes, masks: dict[str, bytes]) -
     )
 
 
-async def _multipart(request: Request, limit: int) -> RawFrame:
-    try:
-        form = await request.form(max_files=len(MULTIPART_PARTS), max_fields=len(MULTIPART_PARTS), max_part_size=limit)
-    except HTTPException as err:
-        raise InvalidInput("body", f"malformed multipart body: {err.detail}") from None
-    parts: dict[str, bytes] = {}
-    for name, value in form.multi_items():
-        if name not in MULTIPART_PARTS:
-            raise InvalidInput(name, f"unknown multipart part; expected some of {MULTIPART_PARTS}")
-        if name in parts:
-            raise InvalidInput(name, "given twice")
-        parts[name] = value.encode() if isinstance(value, str) else await value.read()
-    await form.close()
+def _multipart(request: Request, body: bytes) -> RawFrame:
+    parts = parse_multipart(body, request.headers.get("content-type", ""), MULTIPART_PARTS)
     if "meta" not in parts:
         raise InvalidInput("meta", "required multipart part (JSON with intrinsics, depth_scale, options)")
     for name in ("rgb", "depth"):
         if not parts.get(name):
             raise InvalidInput(name, "required multipart part")
-    meta = _parse_model(FrameMeta, parts["meta"], "meta")
+    meta = _parse_model(FrameMeta, bytes(parts["meta"]), "meta")
     return _frame(meta, parts["rgb"], parts["depth"], {k: parts[k] for k in MASK_FIELDS if k in parts})
 
 
@@ -185,7 +173,7 @@ async def parse_detect_request(request: Request, limit: int) -> RawFrame:
     if not body:
         raise InvalidInput("body", "empty request body")
     if content_type == "multipart/form-data":
-        raw = await _multipart(request, limit)
+        raw = _multipart(request, body)
     elif content_type == "application/octet-stream":
         raw = _octet_stream(request, body)
     else:

@@ -1,0 +1,48 @@
+"""In-memory multipart parsing (our parser over python-multipart), without a server."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from service.errors import InvalidInput
+from service.rest.multipart import parse_multipart
+
+ALLOWED = ("rgb", "depth", "meta")
+
+
+def encode(files: dict, data: dict | None = None) -> tuple[bytes, str]:
+    request = httpx.Request("POST", "http://test/", files=files, data=data)
+    return request.read(), request.headers["content-type"]
+
+
+def test_parts_come_back_byte_exact():
+    rgb, depth = bytes(range(256)) * 5000, b"\r\n--boundary-like\r\n" * 100
+    body, content_type = encode({"rgb": ("rgb", rgb), "depth": ("depth", depth)}, {"meta": '{"a": 1}'})
+    parts = parse_multipart(body, content_type, ALLOWED)
+    assert set(parts) == {"rgb", "depth", "meta"}
+    assert bytes(parts["rgb"]) == rgb and bytes(parts["depth"]) == depth and bytes(parts["meta"]) == b'{"a": 1}'
+
+
+@pytest.mark.parametrize(
+    ("body", "content_type", "field"),
+    [
+        (b"", "multipart/form-data", "content-type"),
+        (*encode({"extra": ("x", b"1")}), "extra"),
+        (b"--b\r\nContent-Type: text/plain\r\n\r\nzz\r\n--b--\r\n", "multipart/form-data; boundary=b", "body"),
+    ],
+    ids=["no boundary", "unknown part", "part without a name"],
+)
+def test_malformed_bodies_name_the_field(body, content_type, field):
+    with pytest.raises(InvalidInput) as info:
+        parse_multipart(body, content_type, ALLOWED)
+    assert info.value.field == field
+
+
+def test_repeated_part_is_refused():
+    body = (
+        b'--b\r\nContent-Disposition: form-data; name="rgb"\r\n\r\n1\r\n'
+        b'--b\r\nContent-Disposition: form-data; name="rgb"\r\n\r\n2\r\n--b--\r\n'
+    )
+    with pytest.raises(InvalidInput, match="given twice"):
+        parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED)
