@@ -128,14 +128,15 @@ def _octet_stream(request: Request, body: bytes) -> RawFrame:
             f"part lengths (meta {n} + rgb {rgb_len} + depth {depth_len} + masks {mask_total}) "
             f"do not add up to the body's {len(body)} bytes",
         )
-    rgb = body[offset : offset + rgb_len]
+    view = memoryview(body)  # zero-copy parts: a 1280x720 frame is 4.6 MB
+    rgb = view[offset : offset + rgb_len]
     offset += rgb_len
-    depth = body[offset : offset + depth_len]
+    depth = view[offset : offset + depth_len]
     offset += depth_len
     masks = {}
     for name in MASK_FIELDS:
         size = getattr(meta, f"{name}_bytes")
-        masks[name] = body[offset : offset + size]
+        masks[name] = view[offset : offset + size]
         offset += size
     return _frame(meta, rgb, depth, masks)
 
