@@ -39,9 +39,10 @@ class TargetConfig:
         z_noise_m, theta_noise_bins: noise on the training region centre depth and angle (inference
             uses predicted values, so the regional head must tolerate their errors).
         scale_jitter: region scale drawn uniformly from [1 − j, 1 + j] (E3GNet: ×[0.8, 1.2]).
-        max_in_front_m: grasp points more than this in front of the observed surface are dropped (they
-            float in free space, e.g. labels of a moved object); those behind it by more than the
-            dense depth-offset range (5 cm, occluded) are dropped too.
+        max_in_front_m: grasp points more than this in front of the observed surface are dropped; GraspNet's
+            t sits ``depth`` before the jaw line, so on flat objects it floats up to a few cm above the
+            surface. Points behind the surface by more than the dense depth-offset range (5 cm,
+            occluded) are dropped too.
     """
 
     heat_sigma_cells: float = 1.0
@@ -53,7 +54,7 @@ class TargetConfig:
     z_noise_m: float = 0.005
     theta_noise_bins: float = 0.15
     scale_jitter: float = 0.2
-    max_in_front_m: float = 0.01
+    max_in_front_m: float = 0.05
 
 
 @dataclass

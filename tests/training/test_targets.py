@@ -118,8 +118,9 @@ def test_empty_view_gives_empty_targets():
 
 def test_occluded_and_floating_grasps_are_dropped_by_build_targets():
     rng = np.random.default_rng(0)
-    for z in (0.60, 0.47):  # 11 cm behind the surface at 0.49 m (occluded), 2 cm in front (floating)
+    for z in (0.60, 0.42):  # 11 cm behind the surface at 0.49 m (occluded), 7 cm in front (floating)
         out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, z)), plane(), K, CONFIG, rng)
         assert out["dense_heat"].max() == 0.0
-    out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, 0.52)), plane(), K, CONFIG, rng)
-    assert out["dense_heat"].max() == 1.0
+    for z in (0.52, 0.46):  # just behind; 3 cm in front, as GraspNet's t on a flat object
+        out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, z)), plane(), K, CONFIG, rng)
+        assert out["dense_heat"].max() == 1.0
