@@ -61,3 +61,20 @@ def load_server(servers: dict) -> object:
 @pytest.fixture(scope="session")
 def hold_server(servers: dict) -> object:
     return servers["hold"].wait_ready()
+
+
+@pytest.fixture(scope="session")
+def onnx_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny seed-0 160x96 network exported once through ``e3grasp export --format onnx``.
+
+    The same network ``launch_server`` serves, so servers can start with ``--onnx-dir`` on it.
+    """
+    import torch
+
+    from e3grasp.cli import main as e3grasp_main
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("onnx")
+    argv = ["export", "--format", "onnx", "--out", str(out), "--random-init", "--variant", "tiny", "--input-size"]
+    assert e3grasp_main([*argv, "160x96"]) == 0
+    return out

@@ -34,16 +34,8 @@ TOLERANCE = 1e-4  # the issue's bar for max |onnxruntime - torch|
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One export through ``e3grasp export --format onnx`` (the exporter takes seconds: share it)."""
-    from e3grasp.cli import main as e3grasp_main
-
-    torch.set_num_threads(1)
-    out = tmp_path_factory.mktemp("onnx")
-    argv = ["export", "--format", "onnx", "--out", str(out), "--random-init", "--variant", "tiny", "--input-size"]
-    code = e3grasp_main([*argv, "160x96"])
-    assert code == 0
-    return out
+def exported(onnx_dir: Path) -> Path:
+    return onnx_dir
 
 
 def tiny_detector(input_size: tuple[int, int] = SIZE) -> GraspDetector:

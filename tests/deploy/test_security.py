@@ -46,13 +46,15 @@ def tls_files(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 
 @pytest.fixture(scope="module")
-def secure_server(tls_files: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[object]:
+def secure_server(
+    tls_files: tuple[Path, Path], onnx_dir: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[object]:
     cert, key = tls_files
     logs = tmp_path_factory.mktemp("secure-serve")
     os.environ["E3GRASP_API_KEY"] = API_KEY  # the recommended way: the key never shows in `ps`
     try:
         server = soak.launch_server(
-            logs / "secure.log", "--backend", "onnx", "--onnx-dir", str(logs / "onnx"),
+            logs / "secure.log", "--backend", "onnx", "--onnx-dir", str(onnx_dir),
             "--tls-cert-file", str(cert), "--tls-key-file", str(key), "--max-batch-size", "2",
         )  # fmt: skip
     finally:
