@@ -113,3 +113,15 @@ def test_export_refuses_train_form_network(tmp_path: Path) -> None:
     net = E3GNet(tiny_detector().config)  # not reparameterised
     with pytest.raises(OnnxExportError, match="reparameterised"):
         export_onnx(net, tmp_path)
+
+
+def test_bench_model_backend_onnx_prints_both_runtimes(exported: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from benchmarks.bench_model import main as bench_main
+
+    argv = ["--backend", "onnx", "--variant", "tiny", "--size", "160x96", "--runs", "2", "--warmup", "1"]
+    assert bench_main([*argv, "--threads", "1", "--onnx-dir", str(exported)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["backends"]) == {"torch", "onnx"}
+    for stats in report["backends"].values():
+        assert 0 < stats["dense_network_ms_p50"] <= stats["total_ms_p50"]
+    assert report["onnx_speedup_dense"] > 0 and report["model_id"] == "random-init-tiny-seed0"
