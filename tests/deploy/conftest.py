@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -76,5 +77,7 @@ def onnx_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("onnx")
     argv = ["export", "--format", "onnx", "--out", str(out), "--random-init", "--variant", "tiny", "--input-size"]
-    assert e3grasp_main([*argv, "160x96"]) == 0
+    with warnings.catch_warnings():  # torch.export internals warn about their own pytree API
+        warnings.filterwarnings("ignore", message=".*LeafSpec.*", category=FutureWarning)
+        assert e3grasp_main([*argv, "160x96"]) == 0
     return out

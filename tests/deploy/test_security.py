@@ -310,3 +310,33 @@ def test_grpc_client_speaks_tls_and_sends_the_key(secure_server, tls_files, http
     with GraspGrpcClient(target, root_certificates=ca, retry=soak.NO_RETRY) as keyless:
         with pytest.raises(ServerError, match="UNAUTHENTICATED"):
             keyless.detect(rgb, depth, k)
+
+
+def _png_header_only(width: int, height: int, bit_depth: int, colour_type: int) -> bytes:
+    """A PNG signature + IHDR claiming width x height, with no pixel data: a decompression bomb's header."""
+    import struct
+    import zlib
+
+    chunk = b"IHDR" + struct.pack(">IIBBBBB", width, height, bit_depth, colour_type, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + chunk + struct.pack(">I", zlib.crc32(chunk))
+
+
+def test_decompression_bomb_refused_on_both_transports(secure_server, tls_files, https) -> None:  # noqa: ANN001, ARG001
+    from e3grasp_client import GraspClient, GraspGrpcClient, PayloadTooLarge
+
+    rgb = _png_header_only(30000, 30000, 8, 2)  # 900 Mpx claimed in 33 bytes
+    depth = _png_header_only(30000, 30000, 16, 0)
+    k = {"fx": 500.0, "fy": 500.0, "cx": 15000.0, "cy": 15000.0}
+    target, ca = f"localhost:{secure_server.grpc_port}", tls_files[0].read_bytes()
+    with GraspGrpcClient(target, root_certificates=ca, api_key=API_KEY, retry=soak.NO_RETRY) as client:
+        with pytest.raises(PayloadTooLarge, match="exceeds the limit"):
+            client.detect(rgb, depth, k)
+    os.environ["SSL_CERT_FILE"] = str(tls_files[0])  # httpx trusts the test CA through the environment
+    try:
+        url = f"https://localhost:{secure_server.http_port}"
+        with GraspClient(url, headers={"X-API-Key": API_KEY}, retry=soak.NO_RETRY, transport="multipart") as rest:
+            with pytest.raises(PayloadTooLarge, match="exceeds the limit"):
+                rest.detect(rgb, depth, k)
+    finally:
+        del os.environ["SSL_CERT_FILE"]
+    assert https.get("/readyz").status_code == 200
