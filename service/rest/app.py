@@ -53,11 +53,9 @@ def error_response(exc: ServiceError) -> JSONResponse:
 class RequestMetricsMiddleware:
     """Pure-ASGI middleware counting requests by route and status code (cheaper than BaseHTTPMiddleware)."""
 
-    def __init__(self, app: ASGIApp, service: GraspService, api: FastAPI) -> None:
+    def __init__(self, app: ASGIApp, service: GraspService) -> None:
         self.app = app
         self.service = service
-        self.api = api
-        self._routes: set[str] | None = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -74,10 +72,10 @@ class RequestMetricsMiddleware:
         try:
             await self.app(scope, receive, send_wrapper)
         finally:
-            if self._routes is None:  # known paths only: unknown ones must not grow the label set
-                self._routes = {r.path for r in self.api.routes if hasattr(r, "path")}
-            path = scope.get("path", "")
-            route = path if path in self._routes else "other"
+            # The router leaves the matched APIRoute in the (shared) scope: label by its path template,
+            # so unknown paths cannot grow the label set.
+            matched = scope.get("route")
+            route = getattr(matched, "path", None) or "other"
             self.service.metrics.observe_request("rest", route, str(status["code"]), time.perf_counter() - started)
 
 
@@ -117,7 +115,7 @@ def create_app(service: GraspService) -> FastAPI:
         return JSONResponse({"error": {"code": "internal", "message": type(exc).__name__, "field": None}}, 500)
 
     app.add_middleware(CancelOnDisconnectMiddleware)  # inside the metrics one: cancelled requests count as 499
-    app.add_middleware(RequestMetricsMiddleware, service=service, api=app)
+    app.add_middleware(RequestMetricsMiddleware, service=service)
     key = service.settings.api_key
     install_api_key(app, key.get_secret_value() if key is not None else None)  # outermost: refuse before all
     return app

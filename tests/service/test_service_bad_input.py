@@ -169,5 +169,7 @@ def test_no_5xx_and_still_alive_after_bad_input(server: Served):
         if name == "e3grasp_requests_total" and dict(lab)["route"] in ("/v1/grasps", "Detect", "DetectStream")
     }
     assert codes and not any(c.startswith("5") or c == "INTERNAL" or c == "UNKNOWN" for c in codes), codes
+    assert server.metric("e3grasp_requests_total", transport="rest", route="/v1/grasps", code="422") >= len(RAW_CASES)
+    assert server.metric("e3grasp_requests_total", transport="grpc", route="Detect", code="INVALID_ARGUMENT") >= 9
     assert httpx.get(f"{server.url}/livez").status_code == 200
     assert httpx.get(f"{server.url}/readyz").status_code == 200
