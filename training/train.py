@@ -17,10 +17,16 @@ Example:
 
 from __future__ import annotations
 
+import os
+
+# Spinning OpenMP threads make a shared 2-core box several times slower (measured: BN + depthwise conv
+# 130 ms with 2 spinning threads vs 19 ms passive, ~6x on a whole S0 step); libgomp reads this when torch
+# loads it, so it must be set before the torch import.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import argparse
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Iterator
