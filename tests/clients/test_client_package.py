@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import grpc
 import numpy as np
 import pytest
 from e3grasp_client import (
@@ -15,10 +16,12 @@ from e3grasp_client import (
     GraspGrpcClient,
     InvalidRequest,
     Overloaded,
+    PayloadTooLarge,
     RetryPolicy,
+    ServerError,
     ServerUnavailable,
 )
-from e3grasp_client._grpc import _HealthCodec, build_request, result_from_proto
+from e3grasp_client._grpc import _HealthCodec, build_request, error_from_rpc, result_from_proto
 from e3grasp_client._retry import call_with_retry
 from grpc_health.v1 import health_pb2
 
@@ -153,3 +156,35 @@ def test_retry_honours_retry_after_and_gives_up():
         call_with_retry(invalid, policy, timeout_s=5)
     with pytest.raises(DeadlineExceeded):
         call_with_retry(lambda _r: "never", policy, timeout_s=0)
+
+
+class _Status(grpc.RpcError):
+    """A gRPC status as grpc raises it (code, details, trailing metadata)."""
+
+    def __init__(self, code: grpc.StatusCode, details: str, metadata: tuple = ()) -> None:
+        self._code, self._details, self._metadata = code, details, metadata
+
+    def code(self) -> grpc.StatusCode:
+        return self._code
+
+    def details(self) -> str:
+        return self._details
+
+    def trailing_metadata(self) -> tuple:
+        return self._metadata
+
+
+def test_grpc_status_mapping():
+    cases = [
+        (_Status(grpc.StatusCode.INVALID_ARGUMENT, "depth: bad", (("e3grasp-field", "depth"),)), InvalidRequest),
+        (_Status(grpc.StatusCode.RESOURCE_EXHAUSTED, "queue full", (("retry-after", "2"),)), Overloaded),
+        (_Status(grpc.StatusCode.RESOURCE_EXHAUSTED, "Received message larger than max"), PayloadTooLarge),
+        (_Status(grpc.StatusCode.DEADLINE_EXCEEDED, ""), DeadlineExceeded),
+        (_Status(grpc.StatusCode.UNAVAILABLE, "draining"), ServerUnavailable),
+        (_Status(grpc.StatusCode.CANCELLED, "CANCELLED"), ServerUnavailable),  # dropped by a stopping server
+        (_Status(grpc.StatusCode.INTERNAL, "boom"), ServerError),
+    ]
+    for status, kind in cases:
+        assert type(error_from_rpc(status)) is kind, status.code()
+    assert error_from_rpc(cases[0][0]).field == "depth"
+    assert error_from_rpc(cases[1][0]).retry_after_s == 2.0

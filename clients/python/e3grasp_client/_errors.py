@@ -5,7 +5,7 @@ E3GraspError
 ├── PayloadTooLarge             REST 413 · gRPC RESOURCE_EXHAUSTED (message size)
 ├── Overloaded(retry_after_s)   REST 503 + Retry-After · gRPC RESOURCE_EXHAUSTED + retry-after (after retries)
 ├── DeadlineExceeded            REST 504 · gRPC DEADLINE_EXCEEDED · client-side timeout
-├── ServerUnavailable           connection refused/reset · REST 503 not ready · gRPC UNAVAILABLE
+├── ServerUnavailable           connection refused/reset · REST 503 not ready · gRPC UNAVAILABLE / CANCELLED
 └── ServerError                 any other 5xx / INTERNAL (a server bug: report it)
 """
 

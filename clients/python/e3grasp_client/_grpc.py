@@ -70,6 +70,11 @@ def error_from_rpc(err: grpc.RpcError) -> E3GraspError:
         return DeadlineExceeded(details or "deadline exceeded")
     if code == grpc.StatusCode.UNAVAILABLE:
         return ServerUnavailable(details or "unavailable")
+    if code == grpc.StatusCode.CANCELLED:
+        # This client never cancels a unary call itself: a CANCELLED status means the server dropped the
+        # call before its handler took it (grpc-core does this to calls still arriving when a draining
+        # server stops). Nothing was computed, so it is as retryable as UNAVAILABLE.
+        return ServerUnavailable(f"call cancelled by the server (draining or restarting?): {details}")
     return ServerError(f"{code.name}: {details}")
 
 
