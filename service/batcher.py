@@ -26,6 +26,8 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 _QUEUED, _RUNNING, _FINISHED = "queued", "running", "finished"
+# A cancellation this close to an item's deadline is the deadline (the client's copy of it) firing.
+DEADLINE_SLACK_S = 0.05
 
 
 class BatchObserver(Protocol):
@@ -200,7 +202,10 @@ class DynamicBatcher(Generic[T, R]):
             self._abandon(pending, expired=True)
             raise DeadlineExceeded(f"deadline of {timeout_s * 1000:.0f} ms exceeded") from None
         except asyncio.CancelledError:
-            self._abandon(pending, expired=False)  # caller went away (client disconnect, RPC cancelled)
+            # The caller went away (client disconnect, RPC cancelled). A gRPC client's own deadline
+            # cancels the call at about the moment ours fires: count that as an expiry too.
+            at_deadline = pending.deadline is not None and time.monotonic() >= pending.deadline - DEADLINE_SLACK_S
+            self._abandon(pending, expired=at_deadline)
             raise
 
     def _abandon(self, pending: _Pending[T], *, expired: bool) -> None:
