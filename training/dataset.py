@@ -334,7 +334,9 @@ class GraspNetLayout:
 
         Returns:
             Collision-free, force-closure grasps with ``score = 1.1 − μ`` (GraspNet's convention),
-            widths, depths, heights (0.02) and ``object_ids`` set; ``frame_id = "camera"``.
+            widths, depths, heights (0.02) and ``object_ids`` set; ``frame_id = "camera"``. As graspnetAPI's
+            ``loadGrasp``, grasps of every object of the scene are returned, also occluded or out-of-view
+            ones: filter against the view's depth / segmentation when building image targets.
         """
         meta = self._meta(scene_id, ann_id)
         scene_objects = self.object_id_list(scene_id)
