@@ -25,6 +25,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -246,6 +247,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--device", default=None, choices=["cpu", "cuda"], help="default: cuda when available")
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA)")
     p.add_argument("--no-augment", action="store_true")
+    p.add_argument(
+        "--loss-weight",
+        action="append",
+        default=[],
+        metavar="TERM=W",
+        help="override a loss weight (repeatable), e.g. theta_cls=3; terms: " + ", ".join(LossWeights.__annotations__),
+    )
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None, help="progress bar")
     args = p.parse_args(argv)
     try:
@@ -262,6 +270,16 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         p.error("--steps must be >= 1")
     if args.time_schedule and not args.max_minutes:
         p.error("--time-schedule needs --max-minutes")
+    weights = {}
+    for item in args.loss_weight:
+        name, _, value = item.partition("=")
+        if name not in LossWeights.__annotations__:
+            p.error(f"--loss-weight: unknown term {name!r}")
+        try:
+            weights[name] = float(value)
+        except ValueError:
+            p.error(f"--loss-weight: {item!r} is not TERM=number")
+    args.loss_weights = LossWeights(**weights)
     return args
 
 
@@ -326,11 +344,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     state.update(
         total_steps=int(total_steps),
         config=config.to_dict(),
-        args={k: v for k, v in vars(args).items() if k not in ("resume",)},
+        args={k: v for k, v in vars(args).items() if k not in ("resume", "loss_weights")},
+        loss_weights=dataclasses.asdict(args.loss_weights),
         world_size=world,
         device=torch.cuda.get_device_name(device) if use_cuda else f"cpu ({os.cpu_count()} cores)",
     )
-    model: nn.Module = TrainStep(net, LossWeights()).to(device)
+    model: nn.Module = TrainStep(net, args.loss_weights).to(device)
     if world > 1:
         model = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if use_cuda else None)
     model.train()

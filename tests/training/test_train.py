@@ -60,6 +60,9 @@ def test_bad_arguments_name_the_flag(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--data", "toy:4", "--out", str(tmp_path), "--size", "100x"])
     assert "--size" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--data", "toy:4", "--out", str(tmp_path), "--loss-weight", "nonsense=2"])
+    assert "--loss-weight" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--data"):
         main(["--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r"), *TINY])
 
