@@ -2,7 +2,7 @@
 
 Two servers start in parallel once per session (torch import + warm-up dominate on 2 cores):
 ``server`` (batching on, 8 MB request cap) and ``slow_server`` (one-frame batches that each take
-1.2 s via ``--debug-batch-delay-ms``, a 2-frame queue, for health-under-load, queue-full, deadline and
+2 s via ``--debug-batch-delay-ms``, a 2-frame queue, for health-under-load, queue-full, deadline and
 SIGTERM drills). Both run a seeded random-init network at 160x96.
 """
 
@@ -26,7 +26,7 @@ from prometheus_client.parser import text_string_to_metric_families
 REPO = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 240  # torch import + warm-up while other engineers' jobs share the 2 cores
 MAX_REQUEST_BYTES = 8 * 1024 * 1024
-SLOW_BATCH_MS = 1200
+SLOW_BATCH_MS = 2000  # long enough that probes and queue filling fit inside one batch on a loaded box
 
 
 def free_port() -> int:
@@ -134,7 +134,7 @@ def server(_servers: dict[str, Served]) -> Served:
 
 @pytest.fixture(scope="session")
 def slow_server(_servers: dict[str, Served]) -> Served:
-    """Each batch is one frame and takes >= 1.2 s; queue holds 2 frames."""
+    """Each batch is one frame and takes >= 2 s; queue holds 2 frames."""
     return _servers["slow"].wait_ready()
 
 

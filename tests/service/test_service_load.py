@@ -1,4 +1,4 @@
-"""Under load, against the slow server (one-frame batches of >= 1.2 s, a 2-frame queue).
+"""Under load, against the slow server (one-frame batches of >= 2 s, a 2-frame queue).
 
 Health and metrics answer while a batch runs; a full queue answers 503 + Retry-After /
 RESOURCE_EXHAUSTED and the retrying client gets through later; a request past its deadline is never
@@ -66,16 +66,18 @@ def _wait_inflight(server: Served, n: int, timeout_s: float = 20) -> None:
 
 
 def test_health_and_metrics_answer_while_a_batch_runs(slow_server: Served, scene):
-    job = _detect_in_background(slow_server, scene)
+    first = _detect_in_background(slow_server, scene)
     _wait_inflight(slow_server, 1)
+    job = _detect_in_background(slow_server, scene)  # queued behind the first: >= 2 batches from now
+    _wait_inflight(slow_server, 2)
     assert httpx.get(f"{slow_server.url}/livez", timeout=1).status_code == 200
     assert httpx.get(f"{slow_server.url}/readyz", timeout=1).status_code == 200
     assert httpx.get(f"{slow_server.url}/metrics", timeout=1).status_code == 200
     with GraspGrpcClient(slow_server.target) as client:
         assert client.health("", timeout_s=1) == "SERVING"
         assert client.health("e3grasp.v1.GraspDetection", timeout_s=1) == "SERVING"
-    assert not job.done()  # every probe above came back while the batch was still running
-    assert len(job.join().grasps) <= 3
+    assert not job.done()  # every probe above came back while batches were still running
+    assert len(first.join().grasps) <= 3 and len(job.join().grasps) <= 3
 
 
 def test_full_queue_gives_503_retry_after_and_resource_exhausted(slow_server: Served, scene):
@@ -151,7 +153,7 @@ def test_stream_skips_to_the_latest_frame(slow_server: Served, scene):
     rgb, depth, k = scene
     frames = [Frame(rgb, depth, k, request_id=str(i), options={"top_k": 2}) for i in range(4)]
     with GraspGrpcClient(slow_server.target) as client:
-        results = list(client.stream(frames, timeout_s=30))  # all 4 are sent within the first 1.2 s batch
+        results = list(client.stream(frames, timeout_s=30))  # all 4 are sent within the first 2 s batch
     answered = [r.request_id for r in results]
     dropped = [d for r in results for d in r.dropped_request_ids]
     assert answered[0] == "0" and answered[-1] == "3"  # the newest frame is always answered
