@@ -93,19 +93,25 @@ def test_concurrent_requests_are_batched(server: Served, scene):
     before_frames = server.metric("e3grasp_batch_size_sum")
     before_batches = server.metric("e3grasp_batch_size_count")
     results, errors = [], []
+    clients = [GraspClient(server.url) for _ in range(4)]
+    for client in clients:  # connect first, so the four requests leave together
+        assert client.is_live()
+    start = threading.Barrier(len(clients))
 
-    def one() -> None:
+    def one(client: GraspClient) -> None:
         try:
-            with GraspClient(server.url) as client:
-                results.append(client.detect(rgb, depth, k, top_k=3))
+            start.wait(30)
+            results.append(client.detect(rgb, depth, k, top_k=3))
         except Exception as err:  # noqa: BLE001 - surfaced by the assert below
             errors.append(err)
 
-    threads = [threading.Thread(target=one) for _ in range(4)]
+    threads = [threading.Thread(target=one, args=(c,)) for c in clients]
     for t in threads:
         t.start()
     for t in threads:
         t.join(60)
+    for client in clients:
+        client.close()
     assert not errors and len(results) == 4
     frames = server.metric("e3grasp_batch_size_sum") - before_frames
     batches = server.metric("e3grasp_batch_size_count") - before_batches
