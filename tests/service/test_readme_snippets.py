@@ -1,4 +1,4 @@
-"""The Python snippets in clients/python/README.md run as written against the real server and samples/."""
+"""The Python snippets in README.md and clients/python/README.md run as written against the real server."""
 
 from __future__ import annotations
 
@@ -7,18 +7,21 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
+import pytest
 from conftest import REPO, Served
 
-README = REPO / "clients" / "python" / "README.md"
+READMES = [REPO / "README.md", REPO / "clients" / "python" / "README.md"]
 
 
-def snippets() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.DOTALL)
+def snippets(readme: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", readme.read_text(), flags=re.DOTALL)
 
 
-def test_readme_snippets_run_against_the_server(server: Served):
-    blocks = snippets()
+@pytest.mark.parametrize("readme", READMES, ids=["top", "client"])
+def test_readme_snippets_run_against_the_server(server: Served, readme: Path):
+    blocks = snippets(readme)
     assert len(blocks) == 2  # robot controller, camera stream
     env = {**os.environ, "E3GRASP_URL": server.url, "E3GRASP_GRPC": server.target}
     outputs = []
