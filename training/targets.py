@@ -43,6 +43,9 @@ class TargetConfig:
             t sits ``depth`` before the jaw line, so on flat objects it floats up to a few cm above the
             surface. Points behind the surface by more than the dense depth-offset range (5 cm,
             occluded) are dropped too.
+        theta_random_fraction: share of positive regions given a uniformly random θ instead of the GT
+            one, so the regional score also learns to say "no grasp at this θ" (lets inference search θ
+            when the dense θ head is unsure). Off by default until a run shows it helps.
     """
 
     heat_sigma_cells: float = 1.0
@@ -55,6 +58,7 @@ class TargetConfig:
     theta_noise_bins: float = 0.15
     scale_jitter: float = 0.2
     max_in_front_m: float = 0.05
+    theta_random_fraction: float = 0.0
 
 
 @dataclass
@@ -264,6 +268,9 @@ def sample_regions(
         frac = dense["theta_offset"].reshape(bins, -1)[tbin, chosen_pos] + 0.5
         theta[:n_pos] = (tbin + frac) * binw
     theta[:n_pos] += rng.normal(0.0, tcfg.theta_noise_bins * binw, size=n_pos)
+    if n_pos and tcfg.theta_random_fraction > 0:
+        scramble = rng.random(n_pos) < tcfg.theta_random_fraction
+        theta[:n_pos][scramble] = rng.uniform(0.0, np.pi, size=int(scramble.sum()))
     scale = rng.uniform(1.0 - tcfg.scale_jitter, 1.0 + tcfg.scale_jitter, size=k)
     return {
         "uv": uv.astype(np.float32),

@@ -248,6 +248,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA)")
     p.add_argument("--no-augment", action="store_true")
     p.add_argument(
+        "--theta-random-fraction",
+        type=float,
+        default=0.0,
+        help="share of positive regions trained with a random θ (TargetConfig.theta_random_fraction)",
+    )
+    p.add_argument(
         "--loss-weight",
         action="append",
         default=[],
@@ -382,7 +388,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 args.seed,
                 epoch,
                 augment,
-                TargetConfig(),
+                TargetConfig(theta_random_fraction=args.theta_random_fraction),
                 offset=skip,
             )
             loader = DataLoader(

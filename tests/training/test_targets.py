@@ -124,3 +124,17 @@ def test_occluded_and_floating_grasps_are_dropped_by_build_targets():
     for z in (0.52, 0.46):  # just behind; 3 cm in front, as GraspNet's t on a flat object
         out = build_targets(one_grasp(50, 0, 0, t=(0.05, -0.02, z)), plane(), K, CONFIG, rng)
         assert out["dense_heat"].max() == 1.0
+
+
+def test_theta_random_fraction_scrambles_positive_region_angles():
+    grasps = Grasps.from_graspnet_array(
+        np.concatenate([one_grasp(50, 0, 0, t=(x, 0.0, 0.5)).as_graspnet_array() for x in np.linspace(-0.1, 0.1, 60)])
+    )
+    k_pos = int(CONFIG.region.num_regions * TCFG.positive_fraction)
+    plain = build_targets(grasps, plane(), K, CONFIG, np.random.default_rng(1))
+    mixed = build_targets(grasps, plane(), K, CONFIG, np.random.default_rng(1), TargetConfig(theta_random_fraction=1.0))
+    near_gt = np.abs(np.rad2deg(plain["region_theta"][:k_pos]) - 50) < 15
+    assert near_gt.all()
+    assert (np.abs(np.rad2deg(mixed["region_theta"][:k_pos]) - 50) >= 15).sum() > k_pos // 2
+    labelled = (mixed["rot_rotation"][:k_pos].max(axis=1) > 0.5).sum()
+    assert labelled < (plain["rot_rotation"][:k_pos].max(axis=1) > 0.5).sum()
