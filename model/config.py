@@ -71,6 +71,9 @@ class RegionConfig:
         num_gamma, num_beta: rotation-heatmap anchors over [−90°, 90°).
         gamma_limit_deg: anchors with |γ| above this are masked at inference (HGGD keeps |γ| < 60°).
         hidden: width of the first FC layer.
+        inference_regions: region centres picked at inference (training samples ``num_regions``); more
+            centres cost little (the regional head is two FC layers) and feed more candidates to NMS.
+        anchors_per_region: at inference, the best M anchors of each region become grasps.
         max_offset: centre-offset refinement range (m).
         align_corners: ``grid_sample`` convention (False: pixel centres at half-integers).
     """
@@ -85,6 +88,8 @@ class RegionConfig:
     gamma_limit_deg: float = 60.0
     hidden: int = 256
     max_offset: float = 0.02
+    inference_regions: int = 64
+    anchors_per_region: int = 8
     align_corners: bool = False
 
     @property
@@ -112,9 +117,15 @@ class InputConfig:
 
 @dataclass(frozen=True)
 class GripperConfig:
-    """The two-finger gripper the model is trained for (GraspNet box gripper, Robotiq-2F-85-like)."""
+    """The two-finger gripper the model is trained for (GraspNet box gripper, Robotiq-2F-85-like).
+
+    Attributes:
+        width_margin: the jaws open this much wider than the predicted contact width (clipped to the
+            stroke later): clearance for width errors, so a finger does not land on the object.
+    """
 
     max_width: float = 0.10
+    width_margin: float = 0.03
     finger_height: float = 0.02
     grasp_depth: float = 0.02
 

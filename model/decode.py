@@ -4,7 +4,7 @@ Per region centre (u, v, z, θ) the regional head scores every (γ, β) anchor; 
 best anchors (|γ| ≤ ``gamma_limit_deg``) become grasps:
 
     θ' = θ + dθ,  R = R0(θ') · Rz(γ) · Ry(β),  jaw line = backproject(u, v, z) + (dx, dy, dz),
-    t = jaw line − depth · approach,  width = σ(w) · stroke
+    t = jaw line − depth · approach,  width = σ(w) · stroke + margin
 
 Score = sqrt(σ(rotation logit) · location-heatmap probability): the geometric mean keeps the score in
 [0, 1] and lets both the "where" (global heatmap) and the "how" (rotation heatmap) rank a grasp.
@@ -34,7 +34,7 @@ def decode_grasps(
     outputs: dict[str, torch.Tensor],
     intrinsics: torch.Tensor,
     config: E3GNetConfig,
-    anchors_per_region: int = 3,
+    anchors_per_region: int | None = None,
     frame_id: str = "camera",
 ) -> list[Grasps]:
     """Turn a batch of network outputs (see :meth:`model.e3gnet.E3GNet.forward`) into grasps.
@@ -44,7 +44,7 @@ def decode_grasps(
             ``center_valid`` (B,K), ``rotation`` (B,K,A), ``refine`` (B,K,A,5).
         intrinsics: (B, 4) fx, fy, cx, cy at network resolution.
         config: the model config (anchor layout, stroke, offsets).
-        anchors_per_region: M best anchors kept per region.
+        anchors_per_region: M best anchors kept per region (default: ``config.region.anchors_per_region``).
 
     Returns:
         One :class:`Grasps` per frame (unsorted, unfiltered), in the camera frame.
@@ -54,11 +54,11 @@ def decode_grasps(
     gamma_mask = torch.from_numpy(np.abs(gammas) <= math.radians(rcfg.gamma_limit_deg) + 1e-9)
     prob = torch.sigmoid(outputs["rotation"].float())
     prob = torch.where(gamma_mask.to(prob.device), prob, torch.zeros_like(prob))
-    m = min(anchors_per_region, prob.shape[-1])
+    m = min(anchors_per_region or rcfg.anchors_per_region, prob.shape[-1])
     top_prob, top_idx = prob.topk(m, dim=-1)  # (B, K, M)
     refine = outputs["refine"].float().gather(2, top_idx[..., None].expand(-1, -1, -1, 5))  # (B, K, M, 5)
     theta_step = math.pi / config.head.num_theta_bins
-    width = torch.sigmoid(refine[..., 0]) * config.gripper.max_width
+    width = torch.sigmoid(refine[..., 0]) * config.gripper.max_width + config.gripper.width_margin
     dtheta = torch.tanh(refine[..., 1]) * (theta_step / 2)
     offset = torch.tanh(refine[..., 2:5]) * rcfg.max_offset
     uv, z = outputs["center_uv"].float(), outputs["center_z"].float()

@@ -172,7 +172,13 @@ class GraspDetector:
             tp = time.perf_counter()
             opts = frame.options
             grasps = postprocess(
-                candidates[i], prep.depth_m, prep.intrinsics, prep.source_intrinsics, opts, self.gripper
+                candidates[i],
+                prep.depth_m,
+                prep.intrinsics,
+                prep.source_intrinsics,
+                opts,
+                self.gripper,
+                self.config.gripper.width_margin,
             )
             grasps.frame_id = opts.frame_id
             grasps_base = None

@@ -172,7 +172,7 @@ class E3GNet(nn.Module):
         """
         x = build_input(rgb, depth_m, intrinsics, self.config.input)
         dense = self.forward_dense(x)
-        centers = self.propose_centers(dense, depth_m, intrinsics)
+        centers = self.propose_centers(dense, depth_m, intrinsics, self.config.region.inference_regions)
         regional = self.forward_regions(
             dense["features"], depth_m, centers["uv"], centers["z"], centers["theta"], intrinsics[:, 0]
         )

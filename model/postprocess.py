@@ -81,6 +81,7 @@ def postprocess(
     source_intrinsics: CameraIntrinsics,
     options: DetectOptions,
     gripper: GripperGeometry = GripperGeometry(),
+    width_margin: float = 0.0,
 ) -> Grasps:
     """Filter and rank one frame's candidates.
 
@@ -90,6 +91,9 @@ def postprocess(
         intrinsics: intrinsics at network resolution.
         source_intrinsics: intrinsics of the caller's image (masks and ROI are in its pixels).
         options: request options.
+        gripper: the box gripper used for the collision and empty checks.
+        width_margin: clearance the decoder added to each width; a grasp is dropped only when its contact
+            width (width − margin) exceeds the stroke, otherwise its width is clipped into the stroke.
 
     Returns:
         Surviving grasps sorted by descending score, at most ``options.max_grasps``.
@@ -97,7 +101,7 @@ def postprocess(
     g = candidates
     finite = np.isfinite(g.translations).all(1) & np.isfinite(g.scores) & (g.translations[:, 2] > 0)
     g = g[finite]
-    g = g[g.widths <= options.max_width + WIDTH_SLACK]
+    g = g[g.widths - width_margin <= options.max_width + WIDTH_SLACK]
     g.widths = np.clip(g.widths, options.min_width, options.max_width)
     if options.min_score > 0:
         g = g[g.scores >= options.min_score]
