@@ -73,6 +73,7 @@ class RegionConfig:
         hidden: width of the first FC layer.
         inference_regions: region centres picked at inference (training samples ``num_regions``); more
             centres cost little (the regional head is two FC layers) and feed more candidates to NMS.
+        theta_candidates: at inference, each centre becomes a region for each of its n best θ bins.
         anchors_per_region: at inference, the best M anchors of each region become grasps.
         max_offset: centre-offset refinement range (m).
         align_corners: ``grid_sample`` convention (False: pixel centres at half-integers).
@@ -89,6 +90,7 @@ class RegionConfig:
     hidden: int = 256
     max_offset: float = 0.02
     inference_regions: int = 64
+    theta_candidates: int = 1
     anchors_per_region: int = 8
     align_corners: bool = False
 

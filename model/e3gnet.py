@@ -151,18 +151,24 @@ class E3GNet(nn.Module):
         bins = cfg.head.num_theta_bins
         t_logits = dense["theta_logits"].flatten(2).gather(2, idx[:, None].expand(-1, bins, -1))
         t_offset = dense["theta_offset"].flatten(2).gather(2, idx[:, None].expand(-1, bins, -1))
-        best = t_logits.argmax(1, keepdim=True)
-        offset = torch.tanh(t_offset.gather(1, best)[:, 0]) * 0.5
-        theta = ((best[:, 0].float() + 0.5 + offset) * (math.pi / bins)) % math.pi
+        # The n most likely θ bins of each centre each become a region (θ is multi-modal at a point:
+        # a box corner can be grasped across either pair of faces).
+        n = max(1, min(cfg.region.theta_candidates, bins))
+        best = t_logits.topk(n, dim=1).indices  # (B, n, K)
+        offset = torch.tanh(t_offset.gather(1, best)) * 0.5
+        theta = ((best.float() + 0.5 + offset) * (math.pi / bins)) % math.pi
         uv = torch.stack([us.flatten().expand(b, -1).gather(1, idx), vs.flatten().expand(b, -1).gather(1, idx)], -1)
-        return {
+        fields = {
             "uv": uv,
             "z": z.flatten(1).gather(1, idx),
-            "theta": theta,
             "heat": score.flatten(1).gather(1, idx),
             "width": torch.sigmoid(dense["width"][:, 0]).flatten(1).gather(1, idx),
             "valid": valid,
         }
+        # Region r = j·K + k holds centre k with its j-th θ.
+        out = {name: torch.cat([value] * n, dim=1) for name, value in fields.items()}
+        out["theta"] = theta.flatten(1)
+        return out
 
     def forward(self, rgb: torch.Tensor, depth_m: torch.Tensor, intrinsics: torch.Tensor) -> dict[str, torch.Tensor]:
         """End-to-end inference: dense heads, proposed centres and regional outputs in one dict.

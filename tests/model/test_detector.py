@@ -163,3 +163,20 @@ def test_bad_weights_fail_clearly(tiny: GraspDetector, tmp_path: Path) -> None:
     save_file({k: v.contiguous() for k, v in tensors.items()}, str(bad_shape), metadata=meta)
     with pytest.raises(WeightsError, match="shape"):
         GraspDetector.from_weights(bad_shape)
+
+
+def test_theta_candidates_make_one_region_per_bin() -> None:
+    import dataclasses
+
+    from model.e3gnet import E3GNet
+
+    base = GraspDetector.random_init("tiny", input_size=(160, 96)).config
+    cfg = dataclasses.replace(base, region=dataclasses.replace(base.region, inference_regions=5, theta_candidates=2))
+    net = E3GNet(cfg).eval()
+    with torch.no_grad():
+        out = net(torch.rand(1, 3, 96, 160), torch.full((1, 1, 96, 160), 0.6), torch.tensor([[150.0, 150, 79.5, 47.5]]))
+    assert out["center_theta"].shape == (1, 10) and out["rotation"].shape == (1, 10, 81)
+    # Region k and k + 5 share a centre but carry different θ bins.
+    assert torch.equal(out["center_uv"][:, :5], out["center_uv"][:, 5:])
+    bins = (out["center_theta"] / (np.pi / cfg.head.num_theta_bins)).floor()
+    assert (bins[:, :5] != bins[:, 5:]).all()
