@@ -173,8 +173,8 @@ class GraspDetector:
             opts = frame.options
             grasps = postprocess(
                 candidates[i],
-                prep.depth_m,
-                prep.intrinsics,
+                prep.cloud_depth_m if prep.cloud_depth_m is not None else prep.depth_m,
+                prep.cloud_intrinsics or prep.intrinsics,
                 prep.source_intrinsics,
                 opts,
                 self.gripper,

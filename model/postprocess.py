@@ -89,8 +89,8 @@ def postprocess(
 
     Args:
         candidates: decoded grasps in the camera frame.
-        depth_m: (h, w) metric depth at network resolution (the observed cloud for collisions).
-        intrinsics: intrinsics at network resolution.
+        depth_m: (h, w) metric depth whose points are the observed cloud for the collision check.
+        intrinsics: intrinsics of ``depth_m``.
         source_intrinsics: intrinsics of the caller's image (masks and ROI are in its pixels).
         options: request options.
         gripper: the box gripper used for the collision and empty checks.
@@ -119,8 +119,7 @@ def postprocess(
                 keep &= _pixel_mask_keep(uv, mask)
         g = g[keep]
     if len(g) and options.collision_check:
-        # Every 2nd pixel is finer than the 5 mm voxels at working distances and 4x cheaper.
-        cloud = observed_cloud(depth_m, intrinsics, stride=2)
+        cloud = observed_cloud(depth_m, intrinsics)
         result = grasp_collisions(
             cloud,
             g,

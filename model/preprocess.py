@@ -37,6 +37,9 @@ class PreparedFrame:
         source_size: (H, W) of the original frame.
         scale: (sx, sy) network size / original size.
         warnings: notes for the response.
+        cloud_depth_m: metric depth of the caller's frame, every ``s``-th pixel (about 320 px wide),
+            for the collision check: its density must not depend on the network input size.
+        cloud_intrinsics: intrinsics of ``cloud_depth_m``.
     """
 
     rgb: np.ndarray
@@ -46,6 +49,8 @@ class PreparedFrame:
     source_size: tuple[int, int]
     scale: tuple[float, float]
     warnings: list[str] = field(default_factory=list)
+    cloud_depth_m: np.ndarray | None = None
+    cloud_intrinsics: CameraIntrinsics | None = None
 
 
 def validate_frame(frame: FrameRequest) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, float]:
@@ -120,6 +125,14 @@ def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
     n_nonzero = int(nonzero.sum())
     if n_nonzero and (n_nonzero - int(valid.sum())) > 0.5 * n_nonzero:
         warnings.append("over half of the non-zero depth pixels are outside the working range: check depth_scale")
+    # Collision cloud from the caller's depth: ~320 px wide whatever the network size (3 mm spacing at
+    # 0.5 m for a D435), so thin parts are not missed when the network runs at low resolution.
+    stride = max(1, w // 320)
+    cloud = depth[::stride, ::stride].astype(np.float32) * np.float32(depth_scale)
+    cloud[~np.isfinite(cloud) | (cloud < config.min_depth) | (cloud > config.max_depth)] = 0.0
+    cloud_k = CameraIntrinsics(
+        intrinsics.fx / stride, intrinsics.fy / stride, intrinsics.cx / stride, intrinsics.cy / stride
+    )
     return PreparedFrame(
         rgb=np.ascontiguousarray(rgb_n),
         depth_m=np.ascontiguousarray(depth_m, dtype=np.float32),
@@ -128,6 +141,8 @@ def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
         source_size=(h, w),
         scale=(sx, sy),
         warnings=warnings,
+        cloud_depth_m=cloud,
+        cloud_intrinsics=cloud_k,
     )
 
 
