@@ -63,6 +63,8 @@ class GraspDetector:
         self.model_id = model_id
         self.card = card
         self.device = torch.device(device)
+        # Denormal weights/activations (fp16-stored weights decay towards them) are slow on x86: flush them.
+        torch.set_flush_denormal(True)
         # channels_last lets oneDNN pick its fast NHWC kernels: ~1.7x on the dense pass on a 2-core CPU.
         self.model.to(self.device, memory_format=torch.channels_last)
         self.gripper = GripperGeometry(height=self.config.gripper.finger_height)

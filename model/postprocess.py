@@ -21,6 +21,8 @@ COLLISION_VOXEL = 0.005
 # parts (AP 24.2 -> 27.3 at 0 points, 6-point empty threshold; see the commit that set these).
 COLLISION_TOLERANCE = 0
 EMPTY_THRESHOLD = 6
+CANDIDATES_PER_RESULT = 4
+MIN_CANDIDATES = 200
 # Predicted widths may overshoot the stroke slightly and still be graspable after clipping.
 WIDTH_SLACK = 0.01
 
@@ -118,6 +120,11 @@ def postprocess(
             if mask is not None:
                 keep &= _pixel_mask_keep(uv, mask)
         g = g[keep]
+    # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
+    # only the best candidates, enough to fill max_grasps several times over after NMS.
+    limit = max(CANDIDATES_PER_RESULT * options.max_grasps, MIN_CANDIDATES)
+    if len(g) > limit:
+        g = g[np.argsort(-g.scores, kind="stable")[:limit]]
     if len(g) and options.collision_check:
         cloud = observed_cloud(depth_m, intrinsics)
         result = grasp_collisions(
