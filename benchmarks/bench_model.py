@@ -108,8 +108,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="e3grasp bench model", description=__doc__)
+def add_common_args(p: argparse.ArgumentParser) -> None:
+    """The options every model benchmark (torch, onnx) shares."""
     p.add_argument("--variant", default="s0")
     p.add_argument("--weights", default=None, help="weights file (default: random-init of --variant)")
     p.add_argument("--size", default="640x360", help="network input WxH")
@@ -117,6 +117,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--runs", type=int, default=30)
     p.add_argument("--warmup", type=int, default=5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="e3grasp bench model", description=__doc__)
+    add_common_args(p)
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from benchmarks.bench_model import add_common_args
 from benchmarks.frames import tabletop_frame
 from model.detector import GraspDetector
 from model.onnx_backend import use_onnx_backend
@@ -110,13 +111,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="e3grasp bench model --backend onnx", description=__doc__)
-    p.add_argument("--variant", default="s0")
-    p.add_argument("--weights", default=None, help="weights file (default: random-init of --variant)")
-    p.add_argument("--size", default="640x360", help="network input WxH")
-    p.add_argument("--batch", type=int, default=1)
-    p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--runs", type=int, default=30)
-    p.add_argument("--warmup", type=int, default=5)
+    add_common_args(p)
     p.add_argument("--onnx-dir", default=None, help="reuse (or write) the exported graphs here")
     return p
 
