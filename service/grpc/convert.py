@@ -6,6 +6,7 @@ from typing import Any
 
 import grpc
 from e3grasp_client._proto import grasp_pb2 as pb
+from e3grasp_client._wire import DetectPayload
 from e3grasp_client.grasps import Grasps
 from google.protobuf import json_format, struct_pb2
 
@@ -52,8 +53,16 @@ def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str,
     return options, masks
 
 
-def frame_from_proto(req: pb.DetectRequest) -> RawFrame:
-    """A ``RawFrame`` from a DetectRequest (no pixel work: decoding happens in the service)."""
+def frame_from_proto(request: DetectPayload | pb.DetectRequest) -> RawFrame:
+    """A ``RawFrame`` from a DetectRequest (no pixel work: decoding happens in the service).
+
+    The servicer receives :class:`DetectPayload` (pixels as views of the received buffer, see
+    ``e3grasp_client._wire``); a full message is accepted too.
+    """
+    if isinstance(request, pb.DetectRequest):
+        req, rgb, depth = request, request.rgb, request.depth
+    else:
+        req, rgb, depth = request.header, request.rgb, request.depth
     if req.depth_dtype not in DEPTH_DTYPES:
         raise InvalidInput("depth_dtype", f"unknown value {req.depth_dtype}")
     intrinsics = None
@@ -62,8 +71,8 @@ def frame_from_proto(req: pb.DetectRequest) -> RawFrame:
         intrinsics = {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
     options, masks = options_from_proto(req.options) if req.HasField("options") else ({}, {})
     return RawFrame(
-        rgb=req.rgb,
-        depth=req.depth,
+        rgb=rgb,
+        depth=depth,
         intrinsics=intrinsics,
         rgb_encoding=_encoding(req.rgb_encoding, "rgb_encoding"),
         depth_encoding=_encoding(req.depth_encoding, "depth_encoding"),

@@ -7,13 +7,12 @@ readiness (SERVING after warm-up, NOT_SERVING while warming up or draining), as 
 from __future__ import annotations
 
 import grpc
-from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 
 from service.config import ServiceSettings
 from service.core import GraspService
-from service.grpc.servicer import GraspDetectionServicer
+from service.grpc.servicer import GraspDetectionServicer, add_servicer
 from service.security import grpc_interceptors, grpc_server_credentials
 
 READINESS_SERVICE = "e3grasp.v1.GraspDetection"
@@ -33,7 +32,7 @@ class GrpcServer:
                 ("grpc.so_reuseport", 0),  # a busy port must fail the bind, not be shared silently
             ],
         )
-        pb_grpc.add_GraspDetectionServicer_to_server(GraspDetectionServicer(service), self.server)
+        add_servicer(GraspDetectionServicer(service), self.server)
         self.health = health_aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         self.address = f"{settings.host}:{settings.grpc_port}"

@@ -9,6 +9,7 @@ from collections.abc import AsyncIterator
 import grpc
 from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+from e3grasp_client._wire import DetectPayload, decode_request
 
 from service.core import GraspService
 from service.errors import ServiceError
@@ -24,7 +25,7 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
     def _observe(self, rpc: str, code: grpc.StatusCode, started: float) -> None:
         self.service.metrics.observe_request("grpc", rpc, code.name, time.perf_counter() - started)
 
-    async def Detect(self, request: pb.DetectRequest, context: grpc.aio.ServicerContext) -> pb.DetectResponse:
+    async def Detect(self, request: DetectPayload, context: grpc.aio.ServicerContext) -> pb.DetectResponse:
         started = time.perf_counter()
         try:
             outcome = await self.service.detect(frame_from_proto(request), timeout_s=context.time_remaining())
@@ -36,11 +37,11 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
         return outcome_to_proto(outcome, self.service.model_id)
 
     async def DetectStream(
-        self, request_iterator: AsyncIterator[pb.DetectRequest], context: grpc.aio.ServicerContext
+        self, request_iterator: AsyncIterator[DetectPayload], context: grpc.aio.ServicerContext
     ) -> AsyncIterator[pb.DetectResponse]:
         # Latest frame wins: the reader keeps at most one waiting frame; a newer one replaces it and the
         # replaced id is reported in the next response. A slow consumer therefore never builds a queue.
-        waiting: list[pb.DetectRequest] = []
+        waiting: list[DetectPayload] = []
         dropped: list[str] = []
         wake = asyncio.Event()
         finished = False
@@ -75,7 +76,7 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
         finally:
             reader.cancel()
 
-    async def _stream_one(self, request: pb.DetectRequest) -> pb.DetectResponse:
+    async def _stream_one(self, request: DetectPayload) -> pb.DetectResponse:
         started = time.perf_counter()
         try:
             outcome = await self.service.detect(frame_from_proto(request))
@@ -101,6 +102,29 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
         )
         self._observe("GetModelInfo", grpc.StatusCode.OK, started)
         return reply
+
+
+def add_servicer(servicer: GraspDetectionServicer, server: grpc.aio.Server) -> None:
+    """Register the service like the generated ``add_GraspDetectionServicer_to_server``, except that
+    Detect and DetectStream requests are parsed by ``decode_request`` (pixels stay views of the received
+    buffer: two 4.6 MB copies fewer per 1280x720 frame)."""
+    detect_response = pb.DetectResponse.SerializeToString
+    handlers = {
+        "Detect": grpc.unary_unary_rpc_method_handler(
+            servicer.Detect, request_deserializer=decode_request, response_serializer=detect_response
+        ),
+        "DetectStream": grpc.stream_stream_rpc_method_handler(
+            servicer.DetectStream, request_deserializer=decode_request, response_serializer=detect_response
+        ),
+        "GetModelInfo": grpc.unary_unary_rpc_method_handler(
+            servicer.GetModelInfo,
+            request_deserializer=pb.GetModelInfoRequest.FromString,
+            response_serializer=pb.ModelInfo.SerializeToString,
+        ),
+    }
+    name = pb.DESCRIPTOR.services_by_name["GraspDetection"].full_name
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(name, handlers),))
+    server.add_registered_method_handlers(name, handlers)
 
 
 def _jsonable(value: object) -> object:

@@ -45,9 +45,14 @@ class Frame:
 
 @dataclass
 class Part:
-    """One payload: bytes plus how the server should read it."""
+    """One payload: bytes plus how the server should read it.
 
-    data: bytes
+    ``data`` of a raw array is a flat byte view of the (contiguous) array, not a copy: a 1280x720 frame
+    is 4.6 MB and every copy costs about half a millisecond. Keep the array unchanged until the call
+    returns.
+    """
+
+    data: bytes | memoryview
     encoding: str  # "raw", "png", "jpeg"
     height: int | None = None
     width: int | None = None
@@ -72,7 +77,12 @@ def encode_rgb(rgb: ImageLike) -> Part:
         raise InvalidRequest(f"rgb must have shape (H, W, 3), got {a.shape}", "rgb")
     if a.dtype != np.uint8:
         raise InvalidRequest(f"rgb must be uint8, got {a.dtype}", "rgb")
-    return Part(np.ascontiguousarray(a).tobytes(), "raw", a.shape[0], a.shape[1])
+    return Part(_byte_view(a), "raw", a.shape[0], a.shape[1])
+
+
+def _byte_view(a: np.ndarray) -> memoryview:
+    """A flat ``B``-format view of the array's bytes (copies only when it is not C-contiguous)."""
+    return memoryview(np.ascontiguousarray(a)).cast("B")
 
 
 def encode_depth(depth: ImageLike) -> Part:
@@ -89,9 +99,9 @@ def encode_depth(depth: ImageLike) -> Part:
     if a.ndim != 2:
         raise InvalidRequest(f"depth must have shape (H, W), got {a.shape}", "depth")
     if a.dtype == np.uint16:
-        return Part(a.astype("<u2", copy=False).tobytes(), "raw", a.shape[0], a.shape[1], "uint16")
+        return Part(_byte_view(a.astype("<u2", copy=False)), "raw", a.shape[0], a.shape[1], "uint16")
     if a.dtype in (np.float32, np.float64):
-        return Part(a.astype("<f4", copy=False).tobytes(), "raw", a.shape[0], a.shape[1], "float32")
+        return Part(_byte_view(a.astype("<f4", copy=False)), "raw", a.shape[0], a.shape[1], "float32")
     raise InvalidRequest(f"depth must be uint16 (sensor units) or float32, got {a.dtype}", "depth")
 
 

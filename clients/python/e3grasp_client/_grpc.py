@@ -39,10 +39,13 @@ from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy, call_with_retry
+from e3grasp_client._wire import DetectPayload, encode_request
 from e3grasp_client.grasps import Grasps
 
 CLIENT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 READINESS_SERVICE = "e3grasp.v1.GraspDetection"
+DETECT_METHOD = f"/{READINESS_SERVICE}/Detect"
+STREAM_METHOD = f"/{READINESS_SERVICE}/DetectStream"
 _ENCODING = {"raw": pb.ENCODING_RAW, "png": pb.ENCODING_PNG, "jpeg": pb.ENCODING_JPEG}
 _DTYPE = {"uint16": pb.DEPTH_DTYPE_UINT16, "float32": pb.DEPTH_DTYPE_FLOAT32}
 _SCALARS = {"max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width",
@@ -144,7 +147,7 @@ def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.
     return out
 
 
-def build_request(
+def build_payload(
     rgb: ImageLike,
     depth: ImageLike,
     intrinsics: Any,
@@ -156,19 +159,18 @@ def build_request(
     workspace_mask: Any = None,
     object_mask: Any = None,
     **options: Any,
-) -> pb.DetectRequest:
-    """A DetectRequest from numpy arrays (or PNG/JPEG bytes); checks shapes before anything is sent."""
+) -> DetectPayload:
+    """A request from numpy arrays (or PNG/JPEG bytes) whose pixels stay views of the arrays until it is
+    serialised; checks shapes before anything is sent. Keep the arrays unchanged until the call returns."""
     rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
     check_same_size(rgb_part, depth_part)
     masks = {n: encode_mask(m, n) for n, m in (("workspace_mask", workspace_mask), ("object_mask", object_mask))
              if m is not None}  # fmt: skip
     k = normalize_intrinsics(intrinsics)
     size = rgb_part if rgb_part.height is not None else depth_part
-    return pb.DetectRequest(
+    header = pb.DetectRequest(
         request_id=request_id,
-        rgb=rgb_part.data,
         rgb_encoding=_ENCODING[rgb_part.encoding],
-        depth=depth_part.data,
         depth_encoding=_ENCODING[depth_part.encoding],
         depth_dtype=_DTYPE.get(depth_part.dtype or "uint16", pb.DEPTH_DTYPE_UINT16),
         height=size.height or 0,
@@ -179,6 +181,12 @@ def build_request(
         frame_id=frame_id,
         stamp=float(stamp),
     )
+    return DetectPayload(header, rgb_part.data, depth_part.data)
+
+
+def build_request(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: Any) -> pb.DetectRequest:
+    """A self-contained DetectRequest message (the pixels copied in); same arguments as ``build_payload``."""
+    return build_payload(rgb, depth, intrinsics, **kwargs).to_message()
 
 
 class _HealthCodec:
@@ -241,6 +249,13 @@ class GraspGrpcClient:
             grpc.intercept_channel(self._raw_channel, ApiKeyInterceptor(api_key)) if api_key else self._raw_channel
         )
         self._stub = pb_grpc.GraspDetectionStub(self._channel)
+        # Detect and DetectStream with the zero-copy request encoder (_wire); GetModelInfo uses the stub.
+        self._detect_rpc = self._channel.unary_unary(
+            DETECT_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
+        )
+        self._stream_rpc = self._channel.stream_stream(
+            STREAM_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
+        )
         self._health = self._channel.unary_unary(
             "/grpc.health.v1.Health/Check",
             request_serializer=_HealthCodec.encode,
@@ -301,26 +316,28 @@ class GraspGrpcClient:
         **options: Any,
     ) -> DetectResult:
         """Detect grasps in one frame (same arguments and errors as ``GraspClient.detect``)."""
-        request = build_request(
+        request = build_payload(
             rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
             stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
         )  # fmt: skip
         return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
                                timeout_s or self.timeout_s)  # fmt: skip
 
-    def detect_request(self, request: pb.DetectRequest, timeout_s: float | None = None) -> DetectResult:
-        """Send a prepared DetectRequest (e.g. to reuse one message in a benchmark)."""
+    def detect_request(self, request: pb.DetectRequest | DetectPayload, timeout_s: float | None = None) -> DetectResult:
+        """Send a prepared request (a DetectRequest message or a ``build_payload`` result)."""
         return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
                                timeout_s or self.timeout_s)  # fmt: skip
 
-    def _detect(self, request: pb.DetectRequest, remaining_s: float | None) -> DetectResult:
+    def _detect(self, request: pb.DetectRequest | DetectPayload, remaining_s: float | None) -> DetectResult:
         try:
-            return result_from_proto(self._stub.Detect(request, timeout=remaining_s))
+            return result_from_proto(self._detect_rpc(request, timeout=remaining_s))
         except grpc.RpcError as err:
             raise error_from_rpc(err) from None
 
     def stream(
-        self, frames: Iterable[Frame | Mapping[str, Any] | pb.DetectRequest], timeout_s: float | None = None
+        self,
+        frames: Iterable[Frame | Mapping[str, Any] | pb.DetectRequest | DetectPayload],
+        timeout_s: float | None = None,
     ) -> Iterator[DetectResult]:
         """Stream frames and yield one result per processed frame (the camera-process path).
 
@@ -329,27 +346,29 @@ class GraspGrpcClient:
         with ``.error`` set and the stream goes on. Frames without a ``request_id`` are numbered "0", "1", ...
 
         Args:
-            frames: ``Frame`` objects, mappings with the same keys, or prepared ``DetectRequest`` messages.
+            frames: ``Frame`` objects, mappings with the same keys, or prepared requests (``DetectRequest``
+                messages or ``build_payload`` results).
             timeout_s: deadline of the whole stream (default: none).
         """
         counter = itertools.count()
 
-        def requests() -> Iterator[pb.DetectRequest]:
+        def requests() -> Iterator[pb.DetectRequest | DetectPayload]:
             for frame in frames:
                 number = str(next(counter))
-                if isinstance(frame, pb.DetectRequest):
-                    if not frame.request_id:
-                        frame.request_id = number
+                if isinstance(frame, (pb.DetectRequest, DetectPayload)):
+                    header = frame if isinstance(frame, pb.DetectRequest) else frame.header
+                    if not header.request_id:
+                        header.request_id = number
                     yield frame
                     continue
                 f = frame if isinstance(frame, Frame) else Frame(**frame)
-                yield build_request(
+                yield build_payload(
                     f.rgb, f.depth, f.intrinsics, depth_scale=f.depth_scale, request_id=f.request_id or number,
                     frame_id=f.frame_id, stamp=f.stamp, **f.options,
                 )  # fmt: skip
 
         try:
-            for msg in self._stub.DetectStream(requests(), timeout=timeout_s):
+            for msg in self._stream_rpc(requests(), timeout=timeout_s):
                 yield result_from_proto(msg)
         except grpc.RpcError as err:
             raise error_from_rpc(err) from None

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import base64
 import json
+import secrets
+from collections.abc import Iterator
 from typing import Any
 
 import httpx
@@ -38,6 +40,8 @@ from e3grasp_client.grasps import Grasps
 
 TRANSPORTS = ("raw", "multipart", "json")
 _MIME = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
+# Send slices this big: about what one send() moves on loopback, so no slice is copied twice.
+CHUNK_BYTES = 256 * 1024
 
 
 def _retry_after(response: httpx.Response) -> float | None:
@@ -220,17 +224,17 @@ class GraspClient:
         for name, part in masks.items():
             meta[f"{name}_encoding"] = part.encoding
         build = {"raw": self._raw_body, "multipart": self._multipart_body, "json": self._json_body}[self.transport]
-        request_kwargs = build(meta, rgb_part, depth_part, masks)
-        return call_with_retry(lambda remaining: self._post(request_kwargs, remaining), self.retry,
+        body = build(meta, rgb_part, depth_part, masks)
+        return call_with_retry(lambda remaining: self._post(body, remaining), self.retry,
                                timeout_s or self.timeout_s)  # fmt: skip
 
-    def _post(self, kwargs: dict[str, Any], remaining_s: float | None) -> DetectResult:
-        headers = dict(kwargs.get("headers") or {})
+    def _post(self, body: RequestBody, remaining_s: float | None) -> DetectResult:
+        headers = {**body.headers, "Content-Length": str(body.length)}
         if remaining_s is not None:
             headers["X-Request-Timeout-Ms"] = f"{remaining_s * 1000.0:.0f}"
         try:
             response = self._http.post(
-                "/v1/grasps", **{**kwargs, "headers": headers}, timeout=remaining_s or self.timeout_s
+                "/v1/grasps", content=body.chunks(), headers=headers, timeout=remaining_s or self.timeout_s
             )
         except httpx.TimeoutException as err:
             raise DeadlineExceeded(f"POST /v1/grasps timed out: {err}") from None
@@ -240,33 +244,59 @@ class GraspClient:
         return result_from_json(response.json())
 
     @staticmethod
-    def _raw_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> dict[str, Any]:
+    def _raw_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
         meta = {**meta, "rgb_bytes": len(rgb.data), "depth_bytes": len(depth.data)}
         for name, part in masks.items():
             meta[f"{name}_bytes"] = len(part.data)
         header = json.dumps(meta).encode()
         tail = [masks[n].data for n in ("workspace_mask", "object_mask") if n in masks]
-        parts = [header, rgb.data, depth.data, *tail]
-        return {
-            "content": b"".join(parts),
-            "headers": {"Content-Type": "application/octet-stream", "X-Header-Length": str(len(header))},
-        }
+        return RequestBody(
+            [header, rgb.data, depth.data, *tail],
+            {"Content-Type": "application/octet-stream", "X-Header-Length": str(len(header))},
+        )
 
     @staticmethod
-    def _multipart_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> dict[str, Any]:
-        files = {
-            "rgb": ("rgb", rgb.data, _MIME[rgb.encoding]),
-            "depth": ("depth", depth.data, _MIME[depth.encoding]),
-            **{name: (name, part.data, _MIME[part.encoding]) for name, part in masks.items()},
-        }
-        return {"files": files, "data": {"meta": json.dumps(meta)}}
+    def _multipart_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
+        boundary = secrets.token_hex(16)
+        buffers: list[bytes | memoryview] = []
+        fields = [("rgb", rgb), ("depth", depth), *masks.items()]
+        for name, part in fields:
+            buffers += [_part_header(boundary, name, _MIME[part.encoding], filename=name), part.data, b"\r\n"]
+        buffers += [_part_header(boundary, "meta", "application/json"), json.dumps(meta).encode(), b"\r\n"]
+        buffers.append(f"--{boundary}--\r\n".encode())
+        return RequestBody(buffers, {"Content-Type": f"multipart/form-data; boundary={boundary}"})
 
     @staticmethod
-    def _json_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> dict[str, Any]:
+    def _json_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
         body = {
             **meta,
             "rgb": base64.b64encode(rgb.data).decode(),
             "depth": base64.b64encode(depth.data).decode(),
             **{name: base64.b64encode(part.data).decode() for name, part in masks.items()},
         }
-        return {"content": json.dumps(body).encode(), "headers": {"Content-Type": "application/json"}}
+        return RequestBody([json.dumps(body).encode()], {"Content-Type": "application/json"})
+
+
+def _part_header(boundary: str, name: str, content_type: str, filename: str | None = None) -> bytes:
+    disposition = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+    return f"--{boundary}\r\nContent-Disposition: {disposition}\r\nContent-Type: {content_type}\r\n\r\n".encode()
+
+
+class RequestBody:
+    """A request body as a list of buffers, sent in :data:`CHUNK_BYTES` slices with a Content-Length.
+
+    Why slices: httpcore's blocking write re-slices the unsent rest of a ``bytes`` body after every
+    ``send()``, which copies it again each time; a 4.6 MB body sent whole costs several ms of copying
+    on loopback. Sending slices of views keeps the copies to one per slice and none of the pixels.
+    """
+
+    def __init__(self, buffers: list[bytes | memoryview], headers: dict[str, str]) -> None:
+        self.buffers = [memoryview(b).cast("B") for b in buffers]
+        self.headers = headers
+        self.length = sum(b.nbytes for b in self.buffers)
+
+    def chunks(self) -> Iterator[memoryview]:
+        """The body in slices of at most ``CHUNK_BYTES`` (a fresh iterator per attempt, for retries)."""
+        for buffer in self.buffers:
+            for start in range(0, buffer.nbytes, CHUNK_BYTES):
+                yield buffer[start : start + CHUNK_BYTES]

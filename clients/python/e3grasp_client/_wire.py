@@ -1,0 +1,129 @@
+"""``DetectRequest`` on the wire with its two pixel fields kept as views, not copies.
+
+A 1280x720 RGB-D frame is 4.6 MB, and protobuf's Python API copies ``bytes`` fields at every step:
+``tobytes()``, assignment into the message, ``SerializeToString()`` on the client; parsing and each
+field access on the server (about 0.5 ms per copy here, more when the copy lands in fresh pages).
+Protobuf's encoding lets us avoid that without changing the contract: a message is a sequence of
+``(tag, value)`` records in any order, so
+
+* the client serialises everything except ``rgb`` / ``depth`` with protobuf and appends the two
+  length-delimited records itself, straight from the numpy buffers (one copy, into the join);
+* the server walks the top-level records, keeps ``rgb`` / ``depth`` as ``memoryview`` slices of the
+  received buffer, and lets protobuf parse the rest.
+
+Both ends produce and accept ordinary ``e3grasp.v1.DetectRequest`` bytes, so other clients (grpcurl,
+other languages, the generated stubs) are unaffected. The server reuses this module as it reuses the
+generated code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from google.protobuf.message import DecodeError
+
+from e3grasp_client._proto import grasp_pb2 as pb
+
+Buffer = bytes | bytearray | memoryview
+
+RGB_FIELD = pb.DetectRequest.DESCRIPTOR.fields_by_name["rgb"].number
+DEPTH_FIELD = pb.DetectRequest.DESCRIPTOR.fields_by_name["depth"].number
+_LENGTH_DELIMITED = 2
+_MAX_VARINT_BYTES = 10
+# Fixed-size wire types: 1 = 64-bit, 5 = 32-bit. Groups (3, 4) are not used by this schema.
+_FIXED_SIZES = {1: 8, 5: 4}
+
+
+@dataclass
+class DetectPayload:
+    """A DetectRequest split into its small fields (``header``) and the two pixel payloads.
+
+    Attributes:
+        header: every field except ``rgb`` and ``depth``.
+        rgb: the ``rgb`` field's bytes (a view: the buffer it points into must stay unchanged until sent).
+        depth: the ``depth`` field's bytes (likewise).
+    """
+
+    header: pb.DetectRequest
+    rgb: Buffer = b""
+    depth: Buffer = b""
+
+    @property
+    def request_id(self) -> str:
+        return self.header.request_id
+
+    def to_message(self) -> pb.DetectRequest:
+        """The equivalent full message (copies the pixels)."""
+        message = pb.DetectRequest()
+        message.CopyFrom(self.header)
+        message.rgb = bytes(self.rgb)
+        message.depth = bytes(self.depth)
+        return message
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _read_varint(data: memoryview, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    for i in range(pos, min(pos + _MAX_VARINT_BYTES, len(data))):
+        byte = data[i]
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, i + 1
+        shift += 7
+    raise DecodeError("truncated or over-long varint")
+
+
+def _record(field: int, payload: Buffer) -> list[Buffer]:
+    return [_varint(field << 3 | _LENGTH_DELIMITED), _varint(memoryview(payload).nbytes), payload]
+
+
+def encode_request(request: DetectPayload | pb.DetectRequest) -> bytes:
+    """Serialise a request (gRPC ``request_serializer``); a full message is serialised by protobuf."""
+    if isinstance(request, pb.DetectRequest):
+        return request.SerializeToString()
+    parts: list[Buffer] = [request.header.SerializeToString()]
+    for field, payload in ((RGB_FIELD, request.rgb), (DEPTH_FIELD, request.depth)):
+        if memoryview(payload).nbytes:  # proto3: an empty bytes field is simply absent
+            parts += _record(field, payload)
+    return b"".join(parts)
+
+
+def decode_request(data: bytes) -> DetectPayload:
+    """Parse DetectRequest bytes (gRPC ``request_deserializer``) with ``rgb`` / ``depth`` as views.
+
+    Raises:
+        DecodeError: the bytes are not a valid DetectRequest (as protobuf's own parser would).
+    """
+    view = memoryview(data)
+    payloads: dict[int, memoryview] = {}
+    rest: list[memoryview] = []
+    pos, end = 0, len(view)
+    while pos < end:
+        key, value_at = _read_varint(view, pos)
+        field, wire_type = key >> 3, key & 7
+        if wire_type == _LENGTH_DELIMITED:
+            length, start = _read_varint(view, value_at)
+            stop = start + length
+        elif wire_type == 0:
+            stop = _read_varint(view, value_at)[1]
+        elif wire_type in _FIXED_SIZES:
+            stop = value_at + _FIXED_SIZES[wire_type]
+        else:
+            raise DecodeError(f"unsupported wire type {wire_type} (field {field})")
+        if stop > end:
+            raise DecodeError(f"field {field} runs past the end of the message")
+        if wire_type == _LENGTH_DELIMITED and field in (RGB_FIELD, DEPTH_FIELD):
+            payloads[field] = view[start:stop]  # a repeated occurrence replaces it, as in protobuf
+        else:
+            rest.append(view[pos:stop])
+        pos = stop
+    header = pb.DetectRequest.FromString(b"".join(rest))
+    return DetectPayload(header, payloads.get(RGB_FIELD, b""), payloads.get(DEPTH_FIELD, b""))
