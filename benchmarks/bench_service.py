@@ -8,7 +8,12 @@ subprocess:
   flight): p50/p99 latency seen by the client, and the overhead = client latency minus the server's
   own compute time for that request (``timings.inference``), i.e. transport + framing + decode + queue;
   ``vs_in_process_ms_p50`` is the plain difference of medians. These run against a server with
-  batching off (max batch 1), so no batching delay is counted as transport overhead.
+  batching off (max batch 1), so no batching delay is counted as transport overhead. Every call
+  encodes the frame from numpy arrays, as a robot controller's call does.
+* ``floor``: the same clients against no-op servers on the same stacks (``benchmarks.transport_floor``:
+  FastAPI + uvicorn, grpc.aio; a fixed answer with as many grasps), i.e. what moving this frame costs
+  before any service code runs; each path's ``above_floor_ms_p50`` is the part of its overhead that
+  is ours (parsing, decoding, validation, the batcher hop, serialising the answer).
 * ``throughput``: requests/s at concurrency 1, 4 and 16 (gRPC unary, one client per thread) with
   batching on (``--max-batch-size``, ``--max-delay-ms``) and off, plus the mean batch size from /metrics.
 
@@ -39,13 +44,14 @@ from typing import Any
 import httpx
 import numpy as np
 from e3grasp_client import GraspClient, GraspGrpcClient, RetryPolicy
-from e3grasp_client._grpc import build_request
+from e3grasp_client._grpc import build_payload
 from e3grasp_client._result import DetectResult
 from prometheus_client.parser import text_string_to_metric_families
 
 from benchmarks.frames import tabletop_frame
 
 REPO = Path(__file__).resolve().parents[1]
+TOP_K = 50
 
 
 def _free_port() -> int:
@@ -113,11 +119,12 @@ def _timed(call: Callable[[], DetectResult | None]) -> tuple[float, float]:
 
 
 class PingPongStream:
-    """One DetectStream where each frame is sent only after the previous answer came back."""
+    """One DetectStream where each frame is sent only after the previous answer came back; each call
+    encodes its frame afresh (``make_request``), as a camera process does."""
 
-    def __init__(self, client: GraspGrpcClient, request: Any) -> None:
+    def __init__(self, client: GraspGrpcClient, make_request: Callable[[], Any]) -> None:
         self._outbox: queue.Queue = queue.Queue()
-        self._request = request
+        self._make_request = make_request
         self._responses = client.stream(self._requests())
 
     def _requests(self) -> Iterator[Any]:
@@ -125,7 +132,7 @@ class PingPongStream:
             yield item
 
     def __call__(self) -> DetectResult:
-        self._outbox.put(self._request)
+        self._outbox.put(self._make_request())
         return next(self._responses)
 
     def close(self) -> None:
@@ -146,18 +153,55 @@ def build_detector(args: argparse.Namespace) -> Any:
     return GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
 
 
-def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) -> dict[str, Any]:
-    """In-process and every transport path, measured round-robin (one call each per round) so that load
-    from other processes on the machine hits all paths alike."""
+class FloorProcess:
+    """``benchmarks.transport_floor`` (no-op REST and gRPC servers on the same stacks) in a subprocess."""
+
+    def __init__(self) -> None:
+        self.http_port, self.grpc_port = _free_port(), _free_port()
+        cmd = [sys.executable, "-m", "benchmarks.transport_floor"]
+        cmd += ["--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port), "--grasps", str(TOP_K)]
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.url = f"http://127.0.0.1:{self.http_port}"
+        self.target = f"127.0.0.1:{self.grpc_port}"
+
+    def wait_ready(self, timeout_s: float = 60) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"transport_floor exited with {self.proc.returncode}")
+            try:
+                httpx.get(f"{self.url}/docs", timeout=2)
+                return
+            except httpx.TransportError:
+                time.sleep(0.2)
+        raise RuntimeError("transport_floor did not start")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+
+
+def _transport_calls(url: str, target: str, frame: tuple, prefix: str, closers: list) -> dict[str, Callable]:
+    """One detect call per transport path against ``url`` / ``target``; each call encodes the frame."""
+    rgb, depth, k = frame
+    no_retry = RetryPolicy(max_attempts=1)
+    rest = {t: GraspClient(url, transport=t, timeout_s=300, retry=no_retry) for t in ("raw", "multipart", "json")}
+    grpc_client = GraspGrpcClient(target, timeout_s=300, retry=no_retry)
+    stream = PingPongStream(grpc_client, lambda: build_payload(rgb, depth, k, top_k=TOP_K))
+    closers += [stream.close, grpc_client.close, *(c.close for c in rest.values())]
+    return {
+        **{f"{prefix}rest_{t}": (lambda c=c: c.detect(rgb, depth, k, top_k=TOP_K)) for t, c in rest.items()},
+        f"{prefix}grpc_unary": lambda: grpc_client.detect(rgb, depth, k, top_k=TOP_K),
+        f"{prefix}grpc_stream": stream,
+    }
+
+
+def latency_paths(server: ServeProcess, floor: FloorProcess, frame: tuple, args: argparse.Namespace) -> dict:
+    """In-process, every transport path and their no-op floors, measured round-robin (one call each per
+    round) so that load from other processes on the machine hits all of them alike."""
     rgb, depth, k = frame
     detector = build_detector(args)
-    no_retry = RetryPolicy(max_attempts=1)
-    rest = {
-        t: GraspClient(server.url, transport=t, timeout_s=300, retry=no_retry) for t in ("raw", "multipart", "json")
-    }
-    grpc_client = GraspGrpcClient(server.target, timeout_s=300, retry=no_retry)
-    request = build_request(rgb, depth, k, top_k=50)
-    stream = PingPongStream(grpc_client, request)
+    closers: list[Callable[[], None]] = []
 
     # The baseline runs in one worker thread, as the service's batcher runs the detector: measured here,
     # the same detect call is ~3x slower from the main thread of a loaded 2-core box (63 vs 23 ms p50
@@ -169,9 +213,8 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
 
     calls: dict[str, Callable[[], DetectResult | None]] = {
         "in_process": local,
-        **{f"rest_{t}": (lambda c=c: c.detect(rgb, depth, k, top_k=50)) for t, c in rest.items()},
-        "grpc_unary": lambda: grpc_client.detect_request(request),
-        "grpc_stream": stream,
+        **_transport_calls(server.url, server.target, frame, "", closers),
+        **_transport_calls(floor.url, floor.target, frame, "floor_", closers),
     }
     # The first ~10 calls in a fresh process are up to 50x slower (oneDNN primitive creation); the
     # server already did its warm-up, so the in-process baseline gets one too.
@@ -186,17 +229,20 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
                 if round_ >= args.warmup:
                     samples[name].append(timing)
     finally:
-        stream.close()
         worker.shutdown()
-        grpc_client.close()
-        for c in rest.values():
-            c.close()
+        for close in closers:
+            close()
     base = _stats([lat for lat, _ in samples["in_process"]])
     report: dict[str, Any] = {
         "in_process": {"latency_ms_p50": base["p50"], "latency_ms_p99": base["p99"], "model_id": detector.model_id}
     }
+    floors: dict[str, Any] = {}
     for name, values in samples.items():
-        if name == "in_process":
+        if name.startswith("floor_"):
+            floors[name.removeprefix("floor_")] = _stats([v[0] for v in values])
+    report["floor"] = {name: {"latency_ms_p50": s["p50"], "latency_ms_p99": s["p99"]} for name, s in floors.items()}
+    for name, values in samples.items():
+        if name == "in_process" or name.startswith("floor_"):
             continue
         lat, over = _stats([v[0] for v in values]), _stats([v[1] for v in values])
         report[name] = {
@@ -204,6 +250,8 @@ def latency_paths(server: ServeProcess, frame: tuple, args: argparse.Namespace) 
             "latency_ms_p99": lat["p99"],
             "overhead_ms_p50": over["p50"],
             "overhead_ms_p99": over["p99"],
+            "floor_ms_p50": floors[name]["p50"],
+            "above_floor_ms_p50": round(over["p50"] - floors[name]["p50"], 3),
             "vs_in_process_ms_p50": round(lat["p50"] - base["p50"], 3),
         }
     return report
@@ -252,7 +300,7 @@ def throughput(servers: dict[str, ServeProcess], frame: tuple, args: argparse.Na
     """Requests/s per concurrency level; batching off and on alternate (``--repeats`` times) and the
     repeats are averaged, so slow drifts in machine load do not favour either."""
     rgb, depth, k = frame
-    request = build_request(rgb, depth, k, top_k=50)
+    request = build_payload(rgb, depth, k, top_k=TOP_K)
     out: dict[str, Any] = {name: {} for name in servers}
     for concurrency in (int(c) for c in args.concurrency.split(",")):
         total = max(args.throughput_requests, 2 * concurrency)
@@ -283,13 +331,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "batching_off": ServeProcess(args, max_batch_size=1, max_delay_ms=0),
         "batching_on": ServeProcess(args, max_batch_size=args.max_batch_size, max_delay_ms=args.max_delay_ms),
     }
+    floor = FloorProcess()
     try:
+        floor.wait_ready()
         for server in servers.values():
             server.wait_ready()
         # Latency paths use the batching-off server: no batching delay is counted as transport overhead.
-        report.update(latency_paths(servers["batching_off"], frame, args))
+        report.update(latency_paths(servers["batching_off"], floor, frame, args))
         report["throughput"] = throughput(servers, frame, args)
     finally:
+        floor.stop()
         for server in servers.values():
             server.stop()
     tp = report["throughput"]

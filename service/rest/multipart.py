@@ -1,16 +1,49 @@
 """In-memory multipart/form-data parsing for ``POST /v1/grasps``.
 
 Starlette's ``request.form()`` spools every file part over 1 MiB to a temporary file, so a 1280x720
-frame (4.6 MB) went through the disk and cost ~15 ms more than the raw path on this machine. The body
-is already in memory (read with a size cap), so we run python-multipart's streaming parser over it
-and keep each part as a zero-copy ``memoryview`` of the body.
+frame (4.6 MB) went through the disk. The body is already in memory (read with a size cap), so we
+split it here and keep each part as a zero-copy ``memoryview`` of the body.
+
+Why not python-multipart's streaming parser over the buffer: it hands part data back in pieces at
+every CR/LF it meets, which for 4.6 MB of pixels took 4.2 ms per request here. A multipart body has
+a known layout (RFC 2046 §5.1.1, RFC 7578): the delimiter ``CRLF--boundary`` cannot occur inside a
+part, so ``bytes.find`` (a skip-search in C) locates every part: 0.4-1 ms for the 4.6 MB here,
+depending on how the boundary's bytes collide with the pixels'. Header values are still parsed by
+python-multipart's ``parse_options_header`` (quoting rules).
 """
 
 from __future__ import annotations
 
-from python_multipart.multipart import MultipartParseError, MultipartParser, parse_options_header
+from python_multipart.multipart import parse_options_header
 
 from service.errors import InvalidInput
+
+CRLF = b"\r\n"
+# Preamble, transport padding and per-part headers are small; refusing long ones bounds the work.
+MAX_HEADER_BYTES = 16 * 1024
+
+
+def _malformed(why: str) -> InvalidInput:
+    return InvalidInput("body", f"malformed multipart body: {why}")
+
+
+def _part_name(raw_headers: bytes, allowed: tuple[str, ...]) -> str:
+    headers: dict[bytes, bytes] = {}
+    for line in raw_headers.split(CRLF):
+        if not line:
+            continue
+        key, sep, value = line.partition(b":")
+        if not sep:
+            raise _malformed(f"header line without ':' ({bytes(line[:40])!r})")
+        headers[key.strip().lower()] = value.strip()
+    _, disposition = parse_options_header(headers.get(b"content-disposition", b""))
+    raw_name = disposition.get(b"name")
+    if not raw_name:
+        raise InvalidInput("body", "multipart part without a name in Content-Disposition")
+    name = raw_name.decode("utf-8", "replace")
+    if name not in allowed:
+        raise InvalidInput(name, f"unknown multipart part; expected some of {allowed}")
+    return name
 
 
 def parse_multipart(body: bytes, content_type: str, allowed: tuple[str, ...]) -> dict[str, memoryview]:
@@ -28,63 +61,37 @@ def parse_multipart(body: bytes, content_type: str, allowed: tuple[str, ...]) ->
     boundary = params.get(b"boundary")
     if not boundary:
         raise InvalidInput("content-type", "multipart/form-data needs a boundary parameter")
+    dash_boundary = b"--" + boundary
+    delimiter = CRLF + dash_boundary
     view = memoryview(body)
+    # The first boundary may open the body or follow a preamble (then it starts a line).
+    if body.startswith(dash_boundary):
+        pos = len(dash_boundary)
+    else:
+        found = body.find(delimiter, 0, MAX_HEADER_BYTES)
+        if found < 0:
+            raise _malformed("no opening boundary")
+        pos = found + len(delimiter)
     parts: dict[str, memoryview] = {}
-    chunks: list[memoryview] = []
-    header: dict[str, bytearray] = {"field": bytearray(), "value": bytearray()}
-    headers: dict[bytes, bytes] = {}
-    state: dict[str, str | None] = {"name": None}
-
-    def on_part_begin() -> None:
-        chunks.clear()
-        headers.clear()
-        state["name"] = None
-
-    def on_header_field(data: bytes, start: int, end: int) -> None:
-        header["field"] += data[start:end]
-
-    def on_header_value(data: bytes, start: int, end: int) -> None:
-        header["value"] += data[start:end]
-
-    def on_header_end() -> None:
-        headers[bytes(header["field"]).lower()] = bytes(header["value"])
-        header["field"].clear()
-        header["value"].clear()
-
-    def on_headers_finished() -> None:
-        _, disposition = parse_options_header(headers.get(b"content-disposition", b""))
-        raw_name = disposition.get(b"name")
-        if not raw_name:
-            raise InvalidInput("body", "multipart part without a name in Content-Disposition")
-        name = raw_name.decode("utf-8", "replace")
-        if name not in allowed:
-            raise InvalidInput(name, f"unknown multipart part; expected some of {allowed}")
+    while True:
+        if body.startswith(b"--", pos):  # the close delimiter: anything after it is an epilogue
+            return parts
+        line_end = body.find(CRLF, pos, pos + MAX_HEADER_BYTES)
+        if line_end < 0 or body[pos:line_end].strip(b" \t"):  # only transport padding may follow a boundary
+            raise _malformed("boundary not followed by a line break")
+        headers_start = line_end + len(CRLF)
+        if body.startswith(CRLF, headers_start):  # a part with no headers at all
+            headers_end = headers_start
+        else:
+            headers_end = body.find(CRLF + CRLF, headers_start, headers_start + MAX_HEADER_BYTES)
+            if headers_end < 0:
+                raise _malformed("part headers do not end")
+        name = _part_name(body[headers_start:headers_end], allowed)
         if name in parts:
             raise InvalidInput(name, "given twice")
-        state["name"] = name
-
-    def on_part_data(data: bytes, start: int, end: int) -> None:
-        # ``data`` is the body we wrote, so offsets index our memoryview: no copy.
-        chunks.append(view[start:end] if data is body else memoryview(data[start:end]))
-
-    def on_part_end() -> None:
-        name = state["name"]
-        if name is not None:
-            parts[name] = chunks[0] if len(chunks) == 1 else memoryview(b"".join(chunks))
-
-    callbacks = {
-        "on_part_begin": on_part_begin,
-        "on_header_field": on_header_field,
-        "on_header_value": on_header_value,
-        "on_header_end": on_header_end,
-        "on_headers_finished": on_headers_finished,
-        "on_part_data": on_part_data,
-        "on_part_end": on_part_end,
-    }
-    parser = MultipartParser(boundary, callbacks)  # type: ignore[arg-type]
-    try:
-        parser.write(body)
-        parser.finalize()
-    except MultipartParseError as err:
-        raise InvalidInput("body", f"malformed multipart body: {err}") from None
-    return parts
+        data_start = headers_end + 2 * len(CRLF) if headers_end > headers_start else headers_start + len(CRLF)
+        data_end = body.find(delimiter, data_start)
+        if data_end < 0:
+            raise _malformed(f"part {name!r} is not closed by a boundary")
+        parts[name] = view[data_start:data_end]
+        pos = data_end + len(delimiter)

@@ -1,4 +1,4 @@
-"""In-memory multipart parsing (our parser over python-multipart), without a server."""
+"""In-memory multipart parsing (our find-based splitter), without a server."""
 
 from __future__ import annotations
 
@@ -46,3 +46,36 @@ def test_repeated_part_is_refused():
     )
     with pytest.raises(InvalidInput, match="given twice"):
         parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED)
+
+
+def test_preamble_epilogue_and_padding_are_tolerated():
+    body = (
+        b"ignored preamble\r\n--b  \r\n"
+        b'Content-Disposition: form-data; name="meta"\r\nContent-Type: application/json\r\n\r\n{}\r\n'
+        b'--b\r\nContent-Disposition: form-data; name="rgb"; filename="rgb"\r\n\r\n\r\n\r\nx--b\r\n--b--\r\nepilogue'
+    )
+    parts = parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED)
+    assert bytes(parts["meta"]) == b"{}"
+    assert bytes(parts["rgb"]) == b"\r\n\r\nx--b"  # CRLFs and "--b" not at a line start stay data
+
+
+def test_parts_are_views_of_the_body():
+    body, content_type = encode({"rgb": ("rgb", b"x" * 1000)}, {"meta": "{}"})
+    parts = parse_multipart(body, content_type, ALLOWED)
+    assert parts["rgb"].obj is body
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        b'--b\r\nContent-Disposition: form-data; name="rgb"\r\n\r\nno closing boundary',
+        b'--b\r\nContent-Disposition: form-data; name="rgb"\r\n\r\n1\r\n--b',  # no close delimiter
+        b"--bX\r\n",  # the boundary runs on
+        b"no boundary anywhere",
+        b"--b\r\nno-colon-header\r\n\r\n1\r\n--b--",
+    ],
+)
+def test_truncated_or_garbled_bodies_are_invalid(body):
+    with pytest.raises(InvalidInput) as info:
+        parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED)
+    assert info.value.field == "body"
