@@ -96,14 +96,31 @@ def _frame(meta: FrameMeta, rgb: bytes | memoryview, depth: bytes | memoryview, 
 
 
 def _multipart(request: Request, body: bytes) -> RawFrame:
-    parts = parse_multipart(body, request.headers.get("content-type", ""), MULTIPART_PARTS)
+    metas: dict[str, FrameMeta] = {}
+
+    def meta_of(parts: dict[str, memoryview]) -> FrameMeta:
+        if "meta" not in metas:
+            metas["meta"] = _parse_model(FrameMeta, bytes(parts["meta"]), "meta")
+        return metas["meta"]
+
+    def size_hint(name: str, parts_so_far: dict[str, memoryview]) -> int | None:
+        # A meta part sent first may declare the pixel parts' lengths (rgb_bytes, ...); the splitter
+        # checks each against the delimiter, which saves scanning megabytes of pixels.
+        if name == "meta" or "meta" not in parts_so_far:
+            return None
+        try:
+            declared = meta_of(parts_so_far)
+        except InvalidInput:
+            return None  # raised again, with its field, once the body is split
+        return getattr(declared, f"{name}_bytes", None) or None
+
+    parts = parse_multipart(body, request.headers.get("content-type", ""), MULTIPART_PARTS, size_hint)
     if "meta" not in parts:
         raise InvalidInput("meta", "required multipart part (JSON with intrinsics, depth_scale, options)")
     for name in ("rgb", "depth"):
         if not parts.get(name):
             raise InvalidInput(name, "required multipart part")
-    meta = _parse_model(FrameMeta, bytes(parts["meta"]), "meta")
-    return _frame(meta, parts["rgb"], parts["depth"], {k: parts[k] for k in MASK_FIELDS if k in parts})
+    return _frame(meta_of(parts), parts["rgb"], parts["depth"], {k: parts[k] for k in MASK_FIELDS if k in parts})
 
 
 def _octet_stream(request: Request, body: bytes) -> RawFrame:

@@ -14,6 +14,8 @@ python-multipart's ``parse_options_header`` (quoting rules).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from python_multipart.multipart import parse_options_header
 
 from service.errors import InvalidInput
@@ -46,13 +48,21 @@ def _part_name(raw_headers: bytes, allowed: tuple[str, ...]) -> str:
     return name
 
 
-def parse_multipart(body: bytes, content_type: str, allowed: tuple[str, ...]) -> dict[str, memoryview]:
+SizeHint = Callable[[str, dict[str, memoryview]], int | None]
+
+
+def parse_multipart(
+    body: bytes, content_type: str, allowed: tuple[str, ...], size_hint: SizeHint | None = None
+) -> dict[str, memoryview]:
     """Split a multipart body into ``{part name: data}``.
 
     Args:
         body: the whole request body.
         content_type: the request's Content-Type header (must carry a boundary).
         allowed: accepted part names; anything else is refused by name.
+        size_hint: ``(part name, parts so far) -> expected length or None``. When the delimiter sits
+            exactly there, the part ends there without scanning its data (a 1280x720 RGB part is
+            2.7 MB); otherwise the part is scanned as usual, so a wrong hint costs only the check.
 
     Raises:
         InvalidInput: no boundary, malformed body, a part without a name, an unknown or repeated part.
@@ -90,7 +100,11 @@ def parse_multipart(body: bytes, content_type: str, allowed: tuple[str, ...]) ->
         if name in parts:
             raise InvalidInput(name, "given twice")
         data_start = headers_end + 2 * len(CRLF) if headers_end > headers_start else headers_start + len(CRLF)
-        data_end = body.find(delimiter, data_start)
+        expected = size_hint(name, parts) if size_hint is not None else None
+        if expected is not None and body.startswith(delimiter, data_start + expected):
+            data_end = data_start + expected
+        else:
+            data_end = body.find(delimiter, data_start)
         if data_end < 0:
             raise _malformed(f"part {name!r} is not closed by a boundary")
         parts[name] = view[data_start:data_end]

@@ -27,10 +27,12 @@ class FrameMeta(BaseModel):
     frame_id: str = Field("", description="camera frame name echoed in the result (default 'camera')")
     stamp: float = Field(0.0, description="capture time in seconds, echoed")
     timeout_ms: float | None = Field(None, gt=0, description="deadline; X-Request-Timeout-Ms header also works")
-    rgb_bytes: int | None = Field(None, ge=0, description="octet-stream only: length of the rgb part")
-    depth_bytes: int | None = Field(None, ge=0, description="octet-stream only: length of the depth part")
-    workspace_mask_bytes: int = Field(0, ge=0, description="octet-stream only: length of the workspace mask")
-    object_mask_bytes: int = Field(0, ge=0, description="octet-stream only: length of the object mask")
+    rgb_bytes: int | None = Field(
+        None, ge=0, description="octet-stream: length of the rgb part; multipart: optional hint (meta sent first)"
+    )
+    depth_bytes: int | None = Field(None, ge=0, description="length of the depth part (as rgb_bytes)")
+    workspace_mask_bytes: int = Field(0, ge=0, description="length of the workspace mask (as rgb_bytes)")
+    object_mask_bytes: int = Field(0, ge=0, description="length of the object mask (as rgb_bytes)")
 
 
 class FrameJSON(FrameMeta):

@@ -79,3 +79,39 @@ def test_truncated_or_garbled_bodies_are_invalid(body):
     with pytest.raises(InvalidInput) as info:
         parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED)
     assert info.value.field == "body"
+
+
+def _hinted_body(rgb: bytes) -> bytes:
+    return (
+        b'--b\r\nContent-Disposition: form-data; name="meta"\r\n\r\n{}\r\n'
+        b'--b\r\nContent-Disposition: form-data; name="rgb"\r\n\r\n' + rgb + b"\r\n--b--\r\n"
+    )
+
+
+@pytest.mark.parametrize("hint", [None, 10, 3, 11, 10_000])
+def test_size_hints_never_change_a_valid_split(hint):
+    body = _hinted_body(b"0123456789")
+    seen: list[tuple[str, list[str]]] = []
+
+    def size_hint(name, parts):
+        seen.append((name, sorted(parts)))
+        return hint if name == "rgb" else None
+
+    parts = parse_multipart(body, "multipart/form-data; boundary=b", ALLOWED, size_hint)
+    assert bytes(parts["rgb"]) == b"0123456789" and bytes(parts["meta"]) == b"{}"
+    assert seen == [("meta", []), ("rgb", ["meta"])]  # asked per part, in order, with what came before
+
+
+def test_a_confirmed_hint_skips_the_scan():
+    # Pixels that contain the delimiter break RFC 2046; a scan would cut the part there. A hint that the
+    # delimiter confirms is taken as is, which shows the data was not scanned.
+    rgb = b"01\r\n--b34"
+    parts = parse_multipart(
+        _hinted_body(rgb),
+        "multipart/form-data; boundary=b",
+        ALLOWED,
+        lambda name, _: len(rgb) if name == "rgb" else None,
+    )
+    assert bytes(parts["rgb"]) == rgb
+    with pytest.raises(InvalidInput):  # scanned, the part ends at "01" and "34" breaks the next boundary
+        parse_multipart(_hinted_body(rgb), "multipart/form-data; boundary=b", ALLOWED)

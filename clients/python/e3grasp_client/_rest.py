@@ -257,12 +257,18 @@ class GraspClient:
 
     @staticmethod
     def _multipart_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
-        boundary = secrets.token_hex(16)
-        buffers: list[bytes | memoryview] = []
+        # meta goes first and declares the part lengths, so the server can check the boundary where each
+        # part should end instead of scanning the pixels for it.
         fields = [("rgb", rgb), ("depth", depth), *masks.items()]
+        meta = {**meta, **{f"{name}_bytes": len(part.data) for name, part in fields}}
+        boundary = secrets.token_hex(16)
+        buffers: list[bytes | memoryview] = [
+            _part_header(boundary, "meta", "application/json"),
+            json.dumps(meta).encode(),
+            b"\r\n",
+        ]
         for name, part in fields:
             buffers += [_part_header(boundary, name, _MIME[part.encoding], filename=name), part.data, b"\r\n"]
-        buffers += [_part_header(boundary, "meta", "application/json"), json.dumps(meta).encode(), b"\r\n"]
         buffers.append(f"--{boundary}--\r\n".encode())
         return RequestBody(buffers, {"Content-Type": f"multipart/form-data; boundary={boundary}"})
 
