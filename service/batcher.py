@@ -3,7 +3,12 @@
 Requests from both transports go through one :class:`DynamicBatcher`. A batch closes when it holds
 ``max_batch_size`` items or when ``max_delay_ms`` has passed since its *first* item was queued
 (the timer starts at the first request, as Ray Serve's fix in ray-project/ray#36510 does; Triton's
-``max_queue_delay_microseconds`` behaves alike). A full queue raises :class:`Overloaded` at once;
+``max_queue_delay_microseconds`` behaves alike). One refinement: a first item that arrived more than
+``max_delay_ms`` after the item before it does not wait for company. After such a quiet spell
+a companion inside the window is unlikely, and waiting would make a lone client (one robot, one
+frame at a time) pay the whole delay on every frame: that is how batching could lower throughput.
+Items already queued still join it, and under load first items arrive close together and wait as
+before. A full queue raises :class:`Overloaded` at once;
 an item whose deadline passed, or whose caller went away, is dropped before compute. The batch
 function runs in a single worker thread so the event loop keeps answering health and metrics.
 
@@ -76,6 +81,7 @@ class _Pending(Generic[T]):
     future: asyncio.Future
     enqueued_at: float
     deadline: float | None
+    gap_s: float = math.inf  # time since the item queued before this one
     state: str = field(default=_QUEUED)
 
 
@@ -88,7 +94,8 @@ class DynamicBatcher(Generic[T, R]):
             fail its neighbours.
         max_batch_size: most items per call (counted in items, i.e. frames).
         max_delay_ms: longest wait for more items, timed from the first item of the batch. 0 = take
-            only what is already queued.
+            only what is already queued. A first item that came more than this after the previous
+            item takes only what is queued.
         max_queue_size: most items waiting (not yet in a batch); one more raises ``Overloaded``.
         debug_delay_ms: extra sleep in the worker before each batch, for drills and tests that need a
             long-running batch; keep 0 in production.
@@ -131,6 +138,7 @@ class DynamicBatcher(Generic[T, R]):
         self._closing = False
         self._waiting = 0  # items queued and not cancelled/expired: the depth the cap applies to
         self._batch_time_s = 0.05  # running estimate of one batch's wall time, for Retry-After
+        self._last_arrival = -math.inf
 
     # ----------------------------------------------------------------- lifecycle
     async def start(self) -> None:
@@ -190,7 +198,9 @@ class DynamicBatcher(Generic[T, R]):
             self._observer.on_expired()
             raise DeadlineExceeded("deadline already passed when the request arrived")
         loop = asyncio.get_running_loop()
-        pending: _Pending[T] = _Pending(item, loop.create_future(), now, None if timeout_s is None else now + timeout_s)
+        deadline = None if timeout_s is None else now + timeout_s
+        pending: _Pending[T] = _Pending(item, loop.create_future(), now, deadline, gap_s=now - self._last_arrival)
+        self._last_arrival = now
         self._waiting += 1
         self._observer.on_queue_depth(self._waiting)
         self._queue.put_nowait(pending)
@@ -227,7 +237,9 @@ class DynamicBatcher(Generic[T, R]):
             if first is None:
                 break
             batch = [first]
-            close_at = first.enqueued_at + self.max_delay_s
+            # After a quiet spell, take only what is queued (see the module docstring).
+            lone = first.gap_s > self.max_delay_s
+            close_at = first.enqueued_at + (0.0 if lone else self.max_delay_s)
             while len(batch) < self.max_batch_size:
                 remaining = close_at - time.monotonic()
                 try:

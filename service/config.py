@@ -44,7 +44,9 @@ class ServiceSettings(BaseSettings):
         None, description="--backend onnx: folder of exported graphs (exported there at start-up when empty)"
     )
     max_batch_size: int = Field(4, ge=1, le=64, description="most frames per network call")
-    max_delay_ms: float = Field(5.0, ge=0, le=10_000, description="batch wait, from its first request")
+    max_delay_ms: float = Field(
+        5.0, ge=0, le=10_000, description="batch wait, from its first request (none after a quiet spell this long)"
+    )
     max_queue_size: int = Field(32, ge=1, le=100_000, description="waiting frames before 503 / RESOURCE_EXHAUSTED")
     request_timeout_ms: float = Field(30_000, gt=0, le=600_000, description="deadline of a request that brings none")
     max_request_bytes: int = Field(

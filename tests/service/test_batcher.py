@@ -64,6 +64,43 @@ def test_batches_never_exceed_max_batch_size():
     assert [len(x) for x in fn.batches] == [3, 3, 1]
 
 
+def test_a_lone_client_does_not_pay_the_delay():
+    async def main():
+        fn = Recorder()
+        b = DynamicBatcher(fn, max_batch_size=4, max_delay_ms=300)
+        await b.start()
+        waits = []
+        for i in range(3):  # one client, one frame at a time, quiet spells longer than the delay
+            started = time.monotonic()
+            await b.submit(i)
+            waits.append(time.monotonic() - started)
+            await asyncio.sleep(0.35)
+        await b.close()
+        return fn, waits
+
+    fn, waits = run(main())
+    assert fn.batches == [[0], [1], [2]]
+    assert max(waits) < 0.2  # none of them sat out the 300 ms window
+
+
+def test_items_arriving_close_together_still_wait_for_company():
+    async def main():
+        fn = Recorder()
+        b = DynamicBatcher(fn, max_batch_size=4, max_delay_ms=300)
+        await b.start()
+        await b.submit(0)  # after a quiet spell: goes alone at once
+        second = asyncio.ensure_future(b.submit(1))  # right behind it: waits for company
+        await asyncio.sleep(0.05)
+        third = asyncio.ensure_future(b.submit(2))
+        done = await asyncio.gather(second, third)
+        await b.close()
+        return fn, done
+
+    fn, done = run(main())
+    assert fn.batches == [[0], [1, 2]]
+    assert all(d.batch_size == 2 for d in done)
+
+
 def test_zero_delay_takes_only_what_is_queued():
     async def main():
         fn = Recorder()
