@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup serve detect test test-fast lint fmt bench protos clean
+.PHONY: setup serve detect test test-fast lint typecheck fmt bench protos clean
 
 $(STAMP): pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -34,6 +34,10 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+# The service and the client package (the model's torch code is not annotated for mypy yet).
+typecheck: $(STAMP)
+	$(BIN)/mypy --ignore-missing-imports --follow-imports=silent clients/python/e3grasp_client service
 
 fmt: $(STAMP)
 	$(BIN)/ruff format .

@@ -29,6 +29,7 @@ from service.errors import DeadlineExceeded, NotReady, Overloaded
 
 T = TypeVar("T")
 R = TypeVar("R")
+V = TypeVar("V")
 
 _QUEUED, _RUNNING, _FINISHED = "queued", "running", "finished"
 # A cancellation this close to an item's deadline is the deadline (the client's copy of it) firing.
@@ -170,7 +171,7 @@ class DynamicBatcher(Generic[T, R]):
         batches = self._waiting / self.max_batch_size + 1
         return max(1, math.ceil(batches * self._batch_time_s))
 
-    async def run_in_worker(self, fn: Callable[..., R], *args: object) -> R:
+    async def run_in_worker(self, fn: Callable[..., V], *args: object) -> V:
         """Run ``fn(*args)`` in the inference thread, serialised with batches (e.g. warm-up)."""
         return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
 
@@ -209,6 +210,8 @@ class DynamicBatcher(Generic[T, R]):
                 return await asyncio.shield(pending.future)
             return await asyncio.wait_for(asyncio.shield(pending.future), timeout_s)
         except TimeoutError:
+            if timeout_s is None:  # no deadline of ours: the batch function itself raised it
+                raise
             self._abandon(pending, expired=True)
             raise DeadlineExceeded(f"deadline of {timeout_s * 1000:.0f} ms exceeded") from None
         except asyncio.CancelledError:

@@ -11,16 +11,17 @@ import struct
 
 import cv2
 import numpy as np
+from e3grasp_client._wire import Buffer
 
 from service.errors import InvalidInput, PayloadTooLarge
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8\xff"
 ENCODINGS = ("auto", "raw", "png", "jpeg")
-DEPTH_DTYPES = {"uint16": np.dtype("<u2"), "float32": np.dtype("<f4")}
+DEPTH_DTYPES: dict[str, np.dtype] = {"uint16": np.dtype("<u2"), "float32": np.dtype("<f4")}
 
 
-def sniff(data: bytes) -> str:
+def sniff(data: Buffer) -> str:
     """``"png"``, ``"jpeg"`` or ``"raw"`` from the payload's signature."""
     if data[:8] == PNG_SIGNATURE:
         return "png"
@@ -29,7 +30,7 @@ def sniff(data: bytes) -> str:
     return "raw"
 
 
-def encoded_size(data: bytes, encoding: str, field: str) -> tuple[int, int]:
+def encoded_size(data: Buffer, encoding: str, field: str) -> tuple[int, int]:
     """(height, width) from a PNG IHDR or JPEG SOF header, without decoding pixels."""
     if encoding == "png":
         if len(data) < 24 or data[12:16] != b"IHDR":
@@ -62,7 +63,7 @@ def _check_shape(field: str, height: int, width: int, max_pixels: int) -> None:
         )
 
 
-def _decode_encoded(data: bytes, encoding: str, field: str, flags: int, max_pixels: int) -> np.ndarray:
+def _decode_encoded(data: Buffer, encoding: str, field: str, flags: int, max_pixels: int) -> np.ndarray:
     h, w = encoded_size(data, encoding, field)
     _check_shape(field, h, w, max_pixels)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
@@ -71,7 +72,7 @@ def _decode_encoded(data: bytes, encoding: str, field: str, flags: int, max_pixe
     return image
 
 
-def _resolve(data: bytes, encoding: str, field: str) -> str:
+def _resolve(data: Buffer, encoding: str, field: str) -> str:
     if not data:
         raise InvalidInput(field, "required (empty payload)")
     encoding = (encoding or "auto").lower()
@@ -88,7 +89,7 @@ def _raw_shape(field: str, height: int | None, width: int | None, max_pixels: in
 
 
 def decode_rgb(
-    data: bytes, encoding: str, height: int | None, width: int | None, *, max_pixels: int, field: str = "rgb"
+    data: Buffer, encoding: str, height: int | None, width: int | None, *, max_pixels: int, field: str = "rgb"
 ) -> np.ndarray:
     """Decode an RGB image to (H, W, 3) uint8 RGB.
 
@@ -110,7 +111,7 @@ def decode_rgb(
 
 
 def decode_depth(
-    data: bytes,
+    data: Buffer,
     encoding: str,
     dtype: str,
     height: int | None,
@@ -152,7 +153,7 @@ def decode_depth(
     return depth
 
 
-def decode_mask(data: bytes, encoding: str, height: int, width: int, *, max_pixels: int, field: str) -> np.ndarray:
+def decode_mask(data: Buffer, encoding: str, height: int, width: int, *, max_pixels: int, field: str) -> np.ndarray:
     """Decode a mask (PNG or raw uint8, non-zero = True) to an (H, W) bool array of the frame's size."""
     kind = _resolve(data, encoding, field)
     if kind == "raw":

@@ -13,6 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from e3grasp_client._wire import Buffer
+
 from model.types import CameraIntrinsics, DetectOptions, FrameRequest, InputError
 from service.codecs import decode_depth, decode_mask, decode_rgb, sniff
 from service.errors import InvalidInput
@@ -38,8 +40,8 @@ class RawFrame:
         timeout_s: the request's own deadline, if it gave one.
     """
 
-    rgb: bytes
-    depth: bytes
+    rgb: Buffer
+    depth: Buffer
     intrinsics: Any
     rgb_encoding: str = "auto"
     depth_encoding: str = "auto"
@@ -48,7 +50,7 @@ class RawFrame:
     width: int | None = None
     depth_scale: float | None = None
     options: Mapping[str, Any] = field(default_factory=dict)
-    masks: dict[str, tuple[bytes, str]] = field(default_factory=dict)
+    masks: dict[str, tuple[Buffer, str]] = field(default_factory=dict)
     request_id: str = ""
     frame_id: str = ""
     stamp: float = 0.0

@@ -182,7 +182,7 @@ def grpc_server_credentials(cert_file: str, key_file: str, client_ca_file: str |
     return grpc.ssl_server_credentials([(key, cert)], root_certificates=ca, require_client_auth=ca is not None)
 
 
-def uvicorn_ssl_options(cert_file: str | None, key_file: str | None) -> dict[str, str]:
+def uvicorn_ssl_options(cert_file: str | None, key_file: str | None) -> dict[str, Any]:
     """``uvicorn.Config`` keyword arguments for HTTPS (empty for plain HTTP).
 
     Raises:

@@ -6,7 +6,7 @@ from typing import Any
 
 import grpc
 from e3grasp_client._proto import grasp_pb2 as pb
-from e3grasp_client._wire import DetectPayload
+from e3grasp_client._wire import Buffer, DetectPayload
 from e3grasp_client.grasps import Grasps
 from google.protobuf import json_format, struct_pb2
 
@@ -14,8 +14,13 @@ from service.core import DetectOutcome
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.frames import RawFrame
 
-ENCODINGS = {pb.ENCODING_UNSPECIFIED: "auto", pb.ENCODING_RAW: "raw", pb.ENCODING_PNG: "png", pb.ENCODING_JPEG: "jpeg"}
-DEPTH_DTYPES = {
+ENCODINGS: dict[int, str] = {
+    pb.ENCODING_UNSPECIFIED: "auto",
+    pb.ENCODING_RAW: "raw",
+    pb.ENCODING_PNG: "png",
+    pb.ENCODING_JPEG: "jpeg",
+}
+DEPTH_DTYPES: dict[int, str] = {
     pb.DEPTH_DTYPE_UNSPECIFIED: "uint16",
     pb.DEPTH_DTYPE_UINT16: "uint16",
     pb.DEPTH_DTYPE_FLOAT32: "float32",
@@ -34,7 +39,7 @@ def _encoding(value: int, field: str) -> str:
     return ENCODINGS[value]
 
 
-def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str, tuple[bytes, str]]]:
+def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str, tuple[Buffer, str]]]:
     """Option mapping (only the fields set) and mask payloads."""
     options: dict[str, Any] = {name: getattr(msg, name) for name in SCALAR_OPTIONS if msg.HasField(name)}
     if msg.roi:
@@ -45,7 +50,7 @@ def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str,
         if len(msg.extrinsics) != 16:
             raise InvalidInput("options.extrinsics", f"needs 16 values (4x4 row-major), got {len(msg.extrinsics)}")
         options["extrinsics"] = [list(msg.extrinsics[i : i + 4]) for i in range(0, 16, 4)]
-    masks = {}
+    masks: dict[str, tuple[Buffer, str]] = {}
     for name in ("workspace_mask", "object_mask"):
         if msg.HasField(name):
             mask = getattr(msg, name)
@@ -59,6 +64,8 @@ def frame_from_proto(request: DetectPayload | pb.DetectRequest) -> RawFrame:
     The servicer receives :class:`DetectPayload` (pixels as views of the received buffer, see
     ``e3grasp_client._wire``); a full message is accepted too.
     """
+    rgb: Buffer
+    depth: Buffer
     if isinstance(request, pb.DetectRequest):
         req, rgb, depth = request, request.rgb, request.depth
     else:

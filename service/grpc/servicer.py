@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import AsyncIterator
+from typing import Any, cast
 
 import grpc
 from e3grasp_client._proto import grasp_pb2 as pb
@@ -98,7 +99,7 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
             input_height=int(size[1]),
             max_batch_size=self.service.settings.max_batch_size,
             max_request_bytes=self.service.settings.max_request_bytes,
-            info=to_struct(_jsonable(info)),
+            info=to_struct(cast(dict[str, Any], _jsonable(info))),
         )
         self._observe("GetModelInfo", grpc.StatusCode.OK, started)
         return reply

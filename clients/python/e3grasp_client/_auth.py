@@ -15,10 +15,10 @@ import grpc
 API_KEY_METADATA = "x-api-key"
 
 
-_FIELDS = ("method", "timeout", "metadata", "credentials", "wait_for_ready", "compression")
-
-
-class _CallDetails(namedtuple("_CallDetails", _FIELDS), grpc.ClientCallDetails):
+class _CallDetails(
+    namedtuple("_CallDetails", ("method", "timeout", "metadata", "credentials", "wait_for_ready", "compression")),
+    grpc.ClientCallDetails,
+):
     """Call details with our metadata added (grpc needs a ClientCallDetails with these six fields)."""
 
 

@@ -82,7 +82,7 @@ def encode_rgb(rgb: ImageLike) -> Part:
 
 def _byte_view(a: np.ndarray) -> memoryview:
     """A flat ``B``-format view of the array's bytes (copies only when it is not C-contiguous)."""
-    return memoryview(np.ascontiguousarray(a)).cast("B")
+    return np.ascontiguousarray(a).data.cast("B")
 
 
 def encode_depth(depth: ImageLike) -> Part:

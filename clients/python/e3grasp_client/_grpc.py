@@ -143,7 +143,7 @@ def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.
         else:
             raise InvalidRequest(f"options.{key}: unknown option", f"options.{key}")
     for name, part in masks.items():
-        getattr(out, name).CopyFrom(pb.Mask(data=part.data, encoding=_ENCODING[part.encoding]))
+        getattr(out, name).CopyFrom(pb.Mask(data=bytes(part.data), encoding=_ENCODING[part.encoding]))
     return out
 
 

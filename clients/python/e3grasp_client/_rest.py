@@ -234,7 +234,10 @@ class GraspClient:
             headers["X-Request-Timeout-Ms"] = f"{remaining_s * 1000.0:.0f}"
         try:
             response = self._http.post(
-                "/v1/grasps", content=body.chunks(), headers=headers, timeout=remaining_s or self.timeout_s
+                "/v1/grasps",
+                content=body.chunks(),  # type: ignore[arg-type]  # any bytes-like chunk works; views avoid copies
+                headers=headers,
+                timeout=remaining_s or self.timeout_s,
             )
         except httpx.TimeoutException as err:
             raise DeadlineExceeded(f"POST /v1/grasps timed out: {err}") from None

@@ -74,12 +74,16 @@ def probe(args: argparse.Namespace) -> tuple[int, dict[str, Any]]:
         except E3GraspError as err:
             report["failure"] = f"model info: {err}"
             return 1, report
+        rgb: bytes | np.ndarray
+        depth: bytes | np.ndarray
         if args.rgb:
             rgb, depth, k, scale = load_frame(args.rgb, args.depth, args.intrinsics)
         else:
             rgb, depth, k, scale = synthetic_frame()
         k = {key: k[key] for key in ("fx", "fy", "cx", "cy")}
-        latencies, errors, grasps = [], {}, 0
+        latencies: list[float] = []
+        errors: dict[str, int] = {}
+        grasps = 0
         for _ in range(args.n):
             started = time.perf_counter()
             try:

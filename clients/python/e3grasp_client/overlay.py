@@ -207,7 +207,7 @@ def _draw_outline(
     patch = image[r0:r1, c0:c1].astype(np.float32)
     for radius, layer_color in ((halo_r, np.zeros(3, np.float32)), (line_r, color.astype(np.float32))):
         alpha = np.clip(radius + 0.5 - dist, 0.0, 1.0)[..., None]
-        patch = patch * (1.0 - alpha) + layer_color * alpha
+        patch = (patch * (1.0 - alpha) + layer_color * alpha).astype(np.float32)
     image[r0:r1, c0:c1] = (patch + 0.5).astype(np.uint8)
 
 
