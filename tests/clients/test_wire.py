@@ -7,7 +7,7 @@ import pytest
 from e3grasp_client._grpc import build_payload
 from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._rest import CHUNK_BYTES, RequestBody
-from e3grasp_client._wire import DetectPayload, decode_request, encode_request
+from e3grasp_client._wire import MAX_WALKED_RECORDS, DetectPayload, decode_request, encode_request
 from google.protobuf.message import DecodeError
 
 K = {"fx": 300.0, "fy": 301.0, "cx": 80.0, "cy": 60.0}
@@ -67,6 +67,18 @@ def test_empty_message_and_empty_payloads() -> None:
         encode_request(DetectPayload(pb.DetectRequest(request_id="e")))
         == pb.DetectRequest(request_id="e").SerializeToString()
     )
+
+
+@pytest.mark.parametrize("junk_records", [MAX_WALKED_RECORDS - 3, MAX_WALKED_RECORDS, 200_000])
+def test_many_records_decode_like_protobuf(frame, junk_records: int) -> None:
+    # Past MAX_WALKED_RECORDS the message goes to protobuf's C parser: same result, bounded Python work.
+    rgb, depth = frame
+    full = build_payload(rgb, depth, K, request_id="many").to_message()
+    wire = b"\xf8\x07\x01" * junk_records + full.SerializeToString()  # unknown varint field 127
+    decoded = decode_request(wire)
+    assert bytes(decoded.rgb) == rgb.tobytes() and bytes(decoded.depth) == depth.tobytes()
+    assert decoded.header.request_id == "many" and decoded.header.rgb == b"" and decoded.header.depth == b""
+    assert decoded.to_message() == pb.DetectRequest.FromString(wire)
 
 
 @pytest.mark.parametrize(

@@ -32,6 +32,10 @@ _LENGTH_DELIMITED = 2
 _MAX_VARINT_BYTES = 10
 # Fixed-size wire types: 1 = 64-bit, 5 = 32-bit. Groups (3, 4) are not used by this schema.
 _FIXED_SIZES = {1: 8, 5: 4}
+# A DetectRequest has 13 top-level fields. A message with many more records (unknown fields, repeats)
+# is handed to protobuf's C parser instead, so the Python walk below stays a few dozen steps whatever
+# a client sends (this runs on the server's event loop).
+MAX_WALKED_RECORDS = 64
 
 
 @dataclass
@@ -107,6 +111,8 @@ def decode_request(data: bytes) -> DetectPayload:
     rest: list[memoryview] = []
     pos, end = 0, len(view)
     while pos < end:
+        if len(rest) + len(payloads) >= MAX_WALKED_RECORDS:
+            return _parse_whole(data)
         key, value_at = _read_varint(view, pos)
         field, wire_type = key >> 3, key & 7
         if wire_type == _LENGTH_DELIMITED:
@@ -127,3 +133,12 @@ def decode_request(data: bytes) -> DetectPayload:
         pos = stop
     header = pb.DetectRequest.FromString(b"".join(rest))
     return DetectPayload(header, payloads.get(RGB_FIELD, b""), payloads.get(DEPTH_FIELD, b""))
+
+
+def _parse_whole(data: bytes) -> DetectPayload:
+    """Fallback: protobuf parses everything (the pixels are copied once more)."""
+    message = pb.DetectRequest.FromString(data)
+    rgb, depth = message.rgb, message.depth
+    message.ClearField("rgb")
+    message.ClearField("depth")
+    return DetectPayload(message, rgb, depth)
