@@ -65,17 +65,13 @@ def _stats(values: list[float]) -> dict[str, float]:
     return {"p50": round(float(np.percentile(a, 50)), 3), "p99": round(float(np.percentile(a, 99)), 3)}
 
 
-class ServeProcess:
-    """``e3grasp serve`` in a subprocess on free loopback ports."""
+class LoopbackProcess:
+    """A server module (``python -m <argv...> --http-port P --grpc-port Q``) on free loopback ports."""
 
-    def __init__(self, args: argparse.Namespace, max_batch_size: int, max_delay_ms: float) -> None:
+    def __init__(self, argv: list[str]) -> None:
         self.http_port, self.grpc_port = _free_port(), _free_port()
-        cmd = [sys.executable, "-m", "e3grasp.cli", "serve", "--host", "127.0.0.1"]
-        cmd += ["--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port)]
-        cmd += ["--max-batch-size", str(max_batch_size), "--max-delay-ms", str(max_delay_ms)]
-        cmd += ["--num-threads", str(args.threads), "--device", args.device, "--log-level", "warning"]
-        cmd += ["--max-queue-size", "256", "--input-size", args.size]
-        cmd += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
+        self.name = argv[0]
+        cmd = [sys.executable, "-m", *argv, "--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port)]
         self.log = tempfile.TemporaryFile(mode="w+")
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
         self.url = f"http://127.0.0.1:{self.http_port}"
@@ -86,20 +82,14 @@ class ServeProcess:
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 self.log.seek(0)
-                raise RuntimeError(f"e3grasp serve exited with {self.proc.returncode}: {self.log.read()[-2000:]}")
+                raise RuntimeError(f"{self.name} exited with {self.proc.returncode}: {self.log.read()[-2000:]}")
             try:
                 if httpx.get(f"{self.url}/readyz", timeout=2).status_code == 200:
                     return
             except httpx.TransportError:
                 pass
             time.sleep(0.2)
-        raise RuntimeError("e3grasp serve did not become ready")
-
-    def batch_counters(self) -> tuple[float, float]:
-        """(frames, batches) so far, from the batch-size histogram."""
-        text = httpx.get(f"{self.url}/metrics", timeout=5).text
-        values = {s.name: s.value for f in text_string_to_metric_families(text) for s in f.samples}
-        return values.get("e3grasp_batch_size_sum", 0.0), values.get("e3grasp_batch_size_count", 0.0)
+        raise RuntimeError(f"{self.name} did not become ready")
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -108,6 +98,24 @@ class ServeProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
         self.log.close()
+
+
+class ServeProcess(LoopbackProcess):
+    """``e3grasp serve`` in a subprocess on free loopback ports."""
+
+    def __init__(self, args: argparse.Namespace, max_batch_size: int, max_delay_ms: float) -> None:
+        argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1"]
+        argv += ["--max-batch-size", str(max_batch_size), "--max-delay-ms", str(max_delay_ms)]
+        argv += ["--num-threads", str(args.threads), "--device", args.device, "--log-level", "warning"]
+        argv += ["--max-queue-size", "256", "--input-size", args.size]
+        argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
+        super().__init__(argv)
+
+    def batch_counters(self) -> tuple[float, float]:
+        """(frames, batches) so far, from the batch-size histogram."""
+        text = httpx.get(f"{self.url}/metrics", timeout=5).text
+        values = {s.name: s.value for f in text_string_to_metric_families(text) for s in f.samples}
+        return values.get("e3grasp_batch_size_sum", 0.0), values.get("e3grasp_batch_size_count", 0.0)
 
 
 def _timed(call: Callable[[], DetectResult | None]) -> tuple[float, float]:
@@ -153,32 +161,11 @@ def build_detector(args: argparse.Namespace) -> Any:
     return GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
 
 
-class FloorProcess:
+class FloorProcess(LoopbackProcess):
     """``benchmarks.transport_floor`` (no-op REST and gRPC servers on the same stacks) in a subprocess."""
 
     def __init__(self) -> None:
-        self.http_port, self.grpc_port = _free_port(), _free_port()
-        cmd = [sys.executable, "-m", "benchmarks.transport_floor"]
-        cmd += ["--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port), "--grasps", str(TOP_K)]
-        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        self.url = f"http://127.0.0.1:{self.http_port}"
-        self.target = f"127.0.0.1:{self.grpc_port}"
-
-    def wait_ready(self, timeout_s: float = 60) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"transport_floor exited with {self.proc.returncode}")
-            try:
-                httpx.get(f"{self.url}/docs", timeout=2)
-                return
-            except httpx.TransportError:
-                time.sleep(0.2)
-        raise RuntimeError("transport_floor did not start")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        self.proc.wait(timeout=30)
+        super().__init__(["benchmarks.transport_floor", "--grasps", str(TOP_K)])
 
 
 def _transport_calls(url: str, target: str, frame: tuple, prefix: str, closers: list) -> dict[str, Callable]:

@@ -30,6 +30,8 @@ from e3grasp_client.grasps import Grasps
 from fastapi import FastAPI, Request
 from fastapi.responses import Response
 
+from service.grpc.convert import grasps_to_proto
+
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 
 
@@ -63,6 +65,10 @@ def rest_app(grasps: Grasps) -> FastAPI:
     ).encode()
     app = FastAPI()
 
+    @app.get("/readyz")
+    async def ready() -> dict[str, str]:
+        return {"status": "ready"}
+
     @app.post("/v1/grasps")
     async def detect(request: Request) -> Response:
         await request.body()
@@ -72,19 +78,9 @@ def rest_app(grasps: Grasps) -> FastAPI:
 
 
 def grpc_response(grasps: Grasps) -> bytes:
-    quats = grasps.as_quaternions()
-    items = [
-        pb.Grasp(
-            score=float(grasps.scores[i]),
-            width=float(grasps.widths[i]),
-            height=float(grasps.heights[i]),
-            depth=float(grasps.depths[i]),
-            position=pb.Vec3(x=t[0], y=t[1], z=t[2]),
-            orientation=pb.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
-        )
-        for i, (t, q) in enumerate(zip(grasps.translations.tolist(), quats.tolist(), strict=True))
-    ]
-    response = pb.DetectResponse(request_id="floor", model_id="floor", grasps=items, timings_ms=_timings())
+    response = pb.DetectResponse(
+        request_id="floor", model_id="floor", grasps=grasps_to_proto(grasps), timings_ms=_timings()
+    )
     return response.SerializeToString()
 
 

@@ -58,18 +58,13 @@ def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str,
     return options, masks
 
 
-def frame_from_proto(request: DetectPayload | pb.DetectRequest) -> RawFrame:
-    """A ``RawFrame`` from a DetectRequest (no pixel work: decoding happens in the service).
+def frame_from_proto(request: DetectPayload) -> RawFrame:
+    """A ``RawFrame`` from a decoded DetectRequest (no pixel work: decoding happens in the service).
 
-    The servicer receives :class:`DetectPayload` (pixels as views of the received buffer, see
-    ``e3grasp_client._wire``); a full message is accepted too.
+    ``request`` comes from ``e3grasp_client._wire.decode_request``: the pixels are views of the
+    received buffer, every other field is in ``request.header``.
     """
-    rgb: Buffer
-    depth: Buffer
-    if isinstance(request, pb.DetectRequest):
-        req, rgb, depth = request, request.rgb, request.depth
-    else:
-        req, rgb, depth = request.header, request.rgb, request.depth
+    req = request.header
     if req.depth_dtype not in DEPTH_DTYPES:
         raise InvalidInput("depth_dtype", f"unknown value {req.depth_dtype}")
     intrinsics = None
@@ -78,8 +73,8 @@ def frame_from_proto(request: DetectPayload | pb.DetectRequest) -> RawFrame:
         intrinsics = {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
     options, masks = options_from_proto(req.options) if req.HasField("options") else ({}, {})
     return RawFrame(
-        rgb=rgb,
-        depth=depth,
+        rgb=request.rgb,
+        depth=request.depth,
         intrinsics=intrinsics,
         rgb_encoding=_encoding(req.rgb_encoding, "rgb_encoding"),
         depth_encoding=_encoding(req.depth_encoding, "depth_encoding"),
