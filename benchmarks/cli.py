@@ -8,6 +8,7 @@ import sys
 BENCHMARKS = {
     "model": "benchmarks.bench_model:main",
     "serve": "benchmarks.bench_service:main",
+    "real": "benchmarks.real_frames:main",
 }
 
 

@@ -11,7 +11,7 @@ import sys
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("model.cli_detect:main", "detect grasps in one RGB-D frame"),
-    "bench": ("benchmarks.cli:main", "benchmarks that print JSON (model, serve)"),
+    "bench": ("benchmarks.cli:main", "benchmarks that print JSON (model, serve, real)"),
     "serve": ("service.__main__:main", "run the REST + gRPC grasp service"),
     "synth": ("training.synth.cli:main", "generate a synthetic dataset (GraspNet layout)"),
     "train": ("training.train:main", "train E3GNet"),
