@@ -1,21 +1,40 @@
 # One entry point for set-up, running and testing. `make serve` and `make test` do all set-up on a
-# fresh machine (a venv in .venv with the CPU build of torch that installs from local disk).
+# fresh machine: a venv in .venv with exactly the versions in the lock requirements/dev.txt (the CPU
+# build of torch installs from local disk), then our two packages editable on top of it.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LOCK := requirements/dev.txt
+# pip-tools, reading the machine's pip configuration (indexes, find-links) like `pip install` does, so
+# the lock holds what pip resolves here. Index and find-links options stay out of the files (they are
+# machine settings); our own packages stay out too (installed from the tree, or as wheels).
+PIP_COMPILE = CUSTOM_COMPILE_COMMAND="make lock" $(BIN)/pip-compile --quiet --strip-extras \
+	--no-emit-index-url --no-emit-find-links --unsafe-package e3grasp --unsafe-package e3grasp-client
 
-.PHONY: setup serve detect test test-fast lint typecheck fmt bench protos clean
+.PHONY: setup lock serve detect test test-fast lint typecheck fmt bench protos dist clean
 
-$(STAMP): pyproject.toml clients/python/pyproject.toml
+$(STAMP): $(LOCK) pyproject.toml clients/python/pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e clients/python -e '.[dev]'
+	$(BIN)/pip install -q -r $(LOCK)
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e clients/python -e .
+	$(BIN)/pip check  # fails when pyproject.toml asks for something the lock lacks: run `make lock`
 	-sh scripts/install_browser.sh  # headless Chromium for the demo-page test; idempotent
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# Upgrade dependencies: re-resolve every pin to the newest release pyproject.toml allows (or only
+# PKG=name), install the new lock, and regenerate the gRPC code with the newly locked grpcio-tools
+# (protos/generate.py also raises the client's grpcio/protobuf floors to what that code demands).
+lock: $(STAMP)
+	$(PIP_COMPILE) $(if $(PKG),--upgrade-package $(PKG),--upgrade) -o $(LOCK) requirements/dev.in
+	$(PIP_COMPILE) --upgrade -o requirements/serve.txt requirements/serve.in
+	$(BIN)/pip install -q -r $(LOCK)
+	$(BIN)/python protos/generate.py
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e clients/python -e .
+	$(BIN)/pip check
+	touch $(STAMP)
 
 serve: $(STAMP)
 	$(BIN)/e3grasp serve $(ARGS)
@@ -49,5 +68,12 @@ bench: $(STAMP)
 protos: $(STAMP)
 	$(BIN)/python protos/generate.py
 
+# Wheels + sdists of e3grasp (weights, model card, samples inside) and e3grasp-client in dist/, built
+# with the locked setuptools (no isolated build env, so nothing unpinned is fetched).
+dist: $(STAMP)
+	rm -rf dist
+	$(BIN)/python -m build --no-isolation --outdir dist .
+	$(BIN)/python -m build --no-isolation --outdir dist clients/python
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache dist
