@@ -91,8 +91,9 @@ def frame_from_proto(request: DetectPayload) -> RawFrame:
 
 
 def grasps_to_proto(grasps: Grasps) -> list[pb.Grasp]:
-    """One ``Grasp`` message per grasp (quaternion x, y, z, w)."""
+    """One ``Grasp`` message per grasp (quaternion x, y, z, w; ``track_id``/``age`` 0 = untracked, not sent)."""
     quats = grasps.as_quaternions()
+    track_ids, ages = grasps.track_ids.tolist(), grasps.ages.tolist()
     return [
         pb.Grasp(
             score=float(grasps.scores[i]),
@@ -102,6 +103,8 @@ def grasps_to_proto(grasps: Grasps) -> list[pb.Grasp]:
             position=pb.Vec3(x=t[0], y=t[1], z=t[2]),
             orientation=pb.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
             object_id=int(grasps.object_ids[i]),
+            track_id=track_ids[i],
+            age=ages[i],
         )
         for i, (t, q) in enumerate(zip(grasps.translations.tolist(), quats.tolist(), strict=True))
     ]

@@ -15,13 +15,23 @@ from e3grasp_client._wire import DetectPayload, decode_request
 from service.core import GraspService
 from service.errors import ServiceError
 from service.grpc.convert import error_to_proto, frame_from_proto, outcome_to_proto, status_for, to_struct
+from service.tracking import StreamTracking, TrackerRegistry
+
+UNARY_TRACK_WARNING = "options.track ignored: tracking is a DetectStream feature (a unary call is one frame)"
 
 
 class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
-    """Thin layer over :class:`GraspService`; every failure goes through ``convert.status_for``."""
+    """Thin layer over :class:`GraspService`; every failure goes through ``convert.status_for``.
 
-    def __init__(self, service: GraspService) -> None:
+    Args:
+        service: the shared service core.
+        trackers: per-stream grasp trackers for ``options.track`` (default: a registry with the default
+            bounds, reporting its gauges in the service's metrics registry).
+    """
+
+    def __init__(self, service: GraspService, trackers: TrackerRegistry | None = None) -> None:
         self.service = service
+        self.trackers = trackers or TrackerRegistry(registry=service.metrics.registry)
 
     def _observe(self, rpc: str, code: grpc.StatusCode, started: float) -> None:
         self.service.metrics.observe_request("grpc", rpc, code.name, time.perf_counter() - started)
@@ -35,7 +45,10 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
             self._observe("Detect", code, started)
             await context.abort(code, details, trailers)
         self._observe("Detect", grpc.StatusCode.OK, started)
-        return outcome_to_proto(outcome, self.service.model_id)
+        response = outcome_to_proto(outcome, self.service.model_id)
+        if request.header.options.track:
+            response.warnings.append(UNARY_TRACK_WARNING)
+        return response
 
     async def DetectStream(
         self, request_iterator: AsyncIterator[DetectPayload], context: grpc.aio.ServicerContext
@@ -61,6 +74,9 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
                 wake.set()
 
         reader = asyncio.ensure_future(read())
+        # Frames with options.track share this stream's tracker; it is released when the stream ends, fails
+        # or is cancelled (the finally below runs on CancelledError too).
+        tracking = StreamTracking(self.trackers)
         try:
             while True:
                 if not waiting:
@@ -71,22 +87,31 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
                     continue
                 request = waiting.pop()
                 replaced, dropped[:] = list(dropped), []
-                response = await self._stream_one(request)
+                response = await self._stream_one(request, tracking)
                 response.dropped_request_ids.extend(replaced)
                 yield response
         finally:
             reader.cancel()
+            tracking.close()
 
-    async def _stream_one(self, request: DetectPayload) -> pb.DetectResponse:
+    async def _stream_one(self, request: DetectPayload, tracking: StreamTracking) -> pb.DetectResponse:
         started = time.perf_counter()
+        track = request.header.options.track
+        if track:
+            tracking.acquire()
         try:
             outcome = await self.service.detect(frame_from_proto(request))
         except ServiceError as exc:
             error = error_to_proto(exc)
             self._observe("DetectStream", status_for(exc)[0], started)
             return pb.DetectResponse(request_id=request.request_id, model_id=self.service.model_id, error=error)
+        if track:
+            tracking.apply(outcome)
         self._observe("DetectStream", grpc.StatusCode.OK, started)
-        return outcome_to_proto(outcome, self.service.model_id)
+        response = outcome_to_proto(outcome, self.service.model_id)
+        if track:
+            response.applied_options.update({"track": True})
+        return response
 
     async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
         started = time.perf_counter()

@@ -49,7 +49,7 @@ STREAM_METHOD = f"/{READINESS_SERVICE}/DetectStream"
 _ENCODING = {"raw": pb.ENCODING_RAW, "png": pb.ENCODING_PNG, "jpeg": pb.ENCODING_JPEG}
 _DTYPE = {"uint16": pb.DEPTH_DTYPE_UINT16, "float32": pb.DEPTH_DTYPE_FLOAT32}
 _SCALARS = {"max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width",
-            "collision_check", "base_frame_id"}  # fmt: skip
+            "collision_check", "base_frame_id", "track"}  # fmt: skip
 
 
 def _metadata(err: grpc.RpcError) -> dict[str, str]:
@@ -95,6 +95,7 @@ def _stream_error(error: pb.Error) -> E3GraspError:
 
 
 def grasps_from_proto(items: Iterable[pb.Grasp], frame_id: str) -> Grasps:
+    """``Grasps`` from ``Grasp`` messages, with ``track_ids``/``ages`` (0 when the stream is untracked)."""
     items = list(items)
     if not items:
         return Grasps.empty(frame_id)
@@ -107,6 +108,8 @@ def grasps_from_proto(items: Iterable[pb.Grasp], frame_id: str) -> Grasps:
         depths=[g.depth for g in items],
         object_ids=[g.object_id for g in items],
         frame_id=frame_id,
+        track_ids=[g.track_id for g in items],
+        ages=[g.age for g in items],
     )
 
 
@@ -344,6 +347,11 @@ class GraspGrpcClient:
         Frames the server could not get to before a newer one arrived are skipped (latest frame wins);
         their ids appear in the next result's ``dropped_request_ids``. A frame that fails yields a result
         with ``.error`` set and the stream goes on. Frames without a ``request_id`` are numbered "0", "1", ...
+
+        With ``options={"track": True}`` the server tracks grasps across this stream's frames: each grasp
+        carries a stable ``track_ids`` entry (0 until its track is confirmed) and its ``ages``, poses are
+        smoothed, and ``grasps[0]`` (the top-1) changes only when another grasp wins by a margin
+        (docs/tracking.md). The state lives as long as the stream.
 
         Args:
             frames: ``Frame`` objects, mappings with the same keys, or prepared requests (``DetectRequest``

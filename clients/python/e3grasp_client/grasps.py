@@ -89,6 +89,9 @@ class Grasps:
         rotations: (N, 3, 3) gripper orientations (columns: approach, closing, height axes).
         object_ids: (N,) integer object ids, -1 when unknown (predictions).
         frame_id: name of the frame the poses are expressed in.
+        track_ids: (N,) int64 track ids from a tracked ``DetectStream`` (``options.track``), stable across
+            frames for one physical grasp; 0 = untracked (tracking off, or the track not yet confirmed).
+        ages: (N,) int64 frames in which the grasp's track was seen, this one included; 0 = untracked.
 
     Example:
         >>> g = Grasps.empty()
@@ -96,7 +99,10 @@ class Grasps:
         (0, (0, 17))
     """
 
-    __slots__ = ("scores", "widths", "heights", "depths", "translations", "rotations", "object_ids", "frame_id")
+    __slots__ = (
+        "scores", "widths", "heights", "depths", "translations", "rotations", "object_ids", "frame_id", "track_ids",
+        "ages",
+    )  # fmt: skip
 
     def __init__(
         self,
@@ -108,6 +114,8 @@ class Grasps:
         depths: Sequence[float] | np.ndarray | float = 0.02,
         object_ids: Sequence[int] | np.ndarray | int = -1,
         frame_id: str = "camera",
+        track_ids: Sequence[int] | np.ndarray | int = 0,
+        ages: Sequence[int] | np.ndarray | int = 0,
     ) -> None:
         self.scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         n = self.scores.shape[0]
@@ -118,6 +126,8 @@ class Grasps:
         self.rotations = np.asarray(rotations, dtype=np.float64).reshape(n, 3, 3)
         self.object_ids = np.broadcast_to(np.asarray(object_ids, dtype=np.int64), (n,)).copy()
         self.frame_id = str(frame_id)
+        self.track_ids = np.broadcast_to(np.asarray(track_ids, dtype=np.int64), (n,)).copy()
+        self.ages = np.broadcast_to(np.asarray(ages, dtype=np.int64), (n,)).copy()
 
     # ----------------------------------------------------------------- constructors
     @classmethod
@@ -174,6 +184,8 @@ class Grasps:
             rotations=rotations,
             object_ids=[it.get("object_id", -1) for it in items],
             frame_id=frame,
+            track_ids=[it.get("track_id", 0) for it in items],
+            ages=[it.get("age", 0) for it in items],
         )
 
     @classmethod
@@ -193,6 +205,8 @@ class Grasps:
             depths=np.concatenate([p.depths for p in parts]),
             object_ids=np.concatenate([p.object_ids for p in parts]),
             frame_id=parts[0].frame_id,
+            track_ids=np.concatenate([p.track_ids for p in parts]),
+            ages=np.concatenate([p.ages for p in parts]),
         )
 
     # ----------------------------------------------------------------- container protocol
@@ -211,6 +225,8 @@ class Grasps:
             depths=self.depths[idx],
             object_ids=self.object_ids[idx],
             frame_id=self.frame_id,
+            track_ids=self.track_ids[idx],
+            ages=self.ages[idx],
         )
 
     def __repr__(self) -> str:
@@ -266,9 +282,13 @@ class Grasps:
         return out
 
     def to_dicts(self) -> list[dict[str, Any]]:
-        """Wire-format dicts, one per grasp, the field names the REST API uses."""
+        """Wire-format dicts, one per grasp, the field names the REST API uses.
+
+        ``track_id`` and ``age`` are added only when some grasp is tracked, so untracked results (every
+        REST result) keep their exact shape.
+        """
         quats = self.as_quaternions()
-        return [
+        items = [
             {
                 "score": float(self.scores[i]),
                 "width": float(self.widths[i]),
@@ -282,6 +302,10 @@ class Grasps:
             }
             for i in range(len(self))
         ]
+        if self.track_ids.any() or self.ages.any():
+            for item, track_id, age in zip(items, self.track_ids.tolist(), self.ages.tolist(), strict=True):
+                item.update(track_id=track_id, age=age)
+        return items
 
     # ----------------------------------------------------------------- operations (all return new objects)
     def transformed(self, transform: np.ndarray, frame_id: str) -> Grasps:
@@ -307,6 +331,8 @@ class Grasps:
             depths=self.depths,
             object_ids=self.object_ids,
             frame_id=frame_id,
+            track_ids=self.track_ids,
+            ages=self.ages,
         )
 
     def flipped(self) -> Grasps:
@@ -320,6 +346,8 @@ class Grasps:
             depths=self.depths,
             object_ids=self.object_ids,
             frame_id=self.frame_id,
+            track_ids=self.track_ids,
+            ages=self.ages,
         )
 
     def sorted_by_score(self) -> Grasps:

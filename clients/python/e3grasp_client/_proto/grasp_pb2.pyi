@@ -49,7 +49,7 @@ class Mask(_message.Message):
     def __init__(self, data: _Optional[bytes] = ..., encoding: _Optional[_Union[Encoding, str]] = ...) -> None: ...
 
 class DetectOptions(_message.Message):
-    __slots__ = ("max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width", "collision_check", "roi", "extrinsics", "base_frame_id", "workspace_mask", "object_mask")
+    __slots__ = ("max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width", "collision_check", "roi", "extrinsics", "base_frame_id", "workspace_mask", "object_mask", "track")
     MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
     MIN_SCORE_FIELD_NUMBER: _ClassVar[int]
     NMS_DISTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -62,6 +62,7 @@ class DetectOptions(_message.Message):
     BASE_FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     WORKSPACE_MASK_FIELD_NUMBER: _ClassVar[int]
     OBJECT_MASK_FIELD_NUMBER: _ClassVar[int]
+    TRACK_FIELD_NUMBER: _ClassVar[int]
     max_grasps: int
     min_score: float
     nms_distance: float
@@ -74,7 +75,8 @@ class DetectOptions(_message.Message):
     base_frame_id: str
     workspace_mask: Mask
     object_mask: Mask
-    def __init__(self, max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., collision_check: _Optional[bool] = ..., roi: _Optional[_Iterable[float]] = ..., extrinsics: _Optional[_Iterable[float]] = ..., base_frame_id: _Optional[str] = ..., workspace_mask: _Optional[_Union[Mask, _Mapping]] = ..., object_mask: _Optional[_Union[Mask, _Mapping]] = ...) -> None: ...
+    track: bool
+    def __init__(self, max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., collision_check: _Optional[bool] = ..., roi: _Optional[_Iterable[float]] = ..., extrinsics: _Optional[_Iterable[float]] = ..., base_frame_id: _Optional[str] = ..., workspace_mask: _Optional[_Union[Mask, _Mapping]] = ..., object_mask: _Optional[_Union[Mask, _Mapping]] = ..., track: _Optional[bool] = ...) -> None: ...
 
 class DetectRequest(_message.Message):
     __slots__ = ("request_id", "rgb", "rgb_encoding", "depth", "depth_encoding", "depth_dtype", "height", "width", "depth_scale", "intrinsics", "options", "frame_id", "stamp")
@@ -129,7 +131,7 @@ class Quaternion(_message.Message):
     def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ..., w: _Optional[float] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("score", "width", "height", "depth", "position", "orientation", "object_id")
+    __slots__ = ("score", "width", "height", "depth", "position", "orientation", "object_id", "track_id", "age")
     SCORE_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_FIELD_NUMBER: _ClassVar[int]
@@ -137,6 +139,8 @@ class Grasp(_message.Message):
     POSITION_FIELD_NUMBER: _ClassVar[int]
     ORIENTATION_FIELD_NUMBER: _ClassVar[int]
     OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
+    TRACK_ID_FIELD_NUMBER: _ClassVar[int]
+    AGE_FIELD_NUMBER: _ClassVar[int]
     score: float
     width: float
     height: float
@@ -144,7 +148,9 @@ class Grasp(_message.Message):
     position: Vec3
     orientation: Quaternion
     object_id: int
-    def __init__(self, score: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., depth: _Optional[float] = ..., position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., object_id: _Optional[int] = ...) -> None: ...
+    track_id: int
+    age: int
+    def __init__(self, score: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., depth: _Optional[float] = ..., position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., object_id: _Optional[int] = ..., track_id: _Optional[int] = ..., age: _Optional[int] = ...) -> None: ...
 
 class Error(_message.Message):
     __slots__ = ("code", "field", "message")
