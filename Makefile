@@ -68,12 +68,27 @@ bench: $(STAMP)
 protos: $(STAMP)
 	$(BIN)/python protos/generate.py
 
-# Wheels + sdists of e3grasp (weights, model card, samples inside) and e3grasp-client in dist/, built
-# with the locked setuptools (no isolated build env, so nothing unpinned is fetched).
+# Wheels + sdists of e3grasp (weights, model card, samples inside) and e3grasp-client in $(DIST)/, built
+# with the locked setuptools (no isolated build env, so nothing unpinned is fetched). Each wheel is
+# built from its sdist, so a file missing from an sdist is missing from the wheel too.
+DIST ?= dist
 dist: $(STAMP)
-	rm -rf dist
-	$(BIN)/python -m build --no-isolation --outdir dist .
-	$(BIN)/python -m build --no-isolation --outdir dist clients/python
+	rm -rf $(DIST)
+	$(BIN)/python -m build --no-isolation --outdir $(DIST) .
+	$(BIN)/python -m build --no-isolation --outdir $(DIST) clients/python
+	rm -rf clients/python/build
+	ls -l $(DIST)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache dist
+
+# ---------------------------------------------------------------- C++ client (clients/cpp, issue 18)
+# `make cpp` builds clients/cpp/build (apt-installing the toolchain when missing); `make test-cpp` runs
+# its ctest suite against real `e3grasp serve` processes on loopback. Both print SKIPPED and succeed
+# only where the toolchain is missing and apt is unavailable.
+.PHONY: cpp test-cpp
+cpp:
+	sh clients/cpp/ci.sh build $(abspath $(BIN))/python
+
+test-cpp: $(STAMP)
+	sh clients/cpp/ci.sh test $(abspath $(BIN))/python

@@ -13,6 +13,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from e3grasp import __version__
 from model.types import DetectionResult, FrameRequest, InputError
 from service.batcher import DynamicBatcher
 from service.config import ServiceSettings
@@ -92,6 +93,7 @@ class GraspService:
         if self._info is None:
             info = dict(self.detector.info())
             info.setdefault("model_id", self.detector.model_id)
+            info["version"] = __version__  # the e3grasp release serving it (CHANGELOG.md)
             info["server"] = {
                 "max_batch_size": self.settings.max_batch_size,
                 "max_delay_ms": self.settings.max_delay_ms,

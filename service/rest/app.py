@@ -15,6 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from e3grasp import __version__
 from service.core import GraspService
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.rest.disconnect import CancelOnDisconnectMiddleware
@@ -87,7 +88,7 @@ def create_app(service: GraspService) -> FastAPI:
     """
     app = FastAPI(
         title="e3grasp",
-        version="1.0",
+        version=__version__,
         description="6-DoF grasp detection (E3GNet) for RGB-D frames. Camera frame OpenCV, metres; "
         "gripper x = approach, y = closing; quaternions (x, y, z, w).",
     )

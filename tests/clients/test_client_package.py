@@ -1,15 +1,19 @@
-"""The thin client on its own: no torch, committed gencode fresh, checks before sending, retry policy."""
+"""The thin client on its own: no torch, committed gencode fresh (from the locked grpcio-tools, runtime floors
+met), checks before sending, retry policy."""
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import grpc
 import numpy as np
 import pytest
+import tomllib
 from e3grasp_client import (
     DeadlineExceeded,
     GraspClient,
@@ -24,6 +28,8 @@ from e3grasp_client import (
 from e3grasp_client._grpc import _HealthCodec, build_request, error_from_rpc, result_from_proto
 from e3grasp_client._retry import call_with_retry
 from grpc_health.v1 import health_pb2
+from packaging.requirements import Requirement
+from packaging.version import Version
 
 REPO = Path(__file__).resolve().parents[2]
 PROTO_PACKAGE = REPO / "clients" / "python" / "e3grasp_client" / "_proto"
@@ -48,17 +54,57 @@ def test_client_imports_without_torch_or_model():
     assert done.returncode == 0, done.stderr
 
 
+def _generate_module() -> ModuleType:
+    """protos/generate.py (a script, not a package), imported by path."""
+    spec = importlib.util.spec_from_file_location("e3grasp_protos_generate", REPO / "protos" / "generate.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _lower_bound(requirement: str) -> Version:
+    """The ``>=`` floor of a requirement string such as ``grpcio>=1.85.4``."""
+    floors = [Version(s.version) for s in Requirement(requirement).specifier if s.operator == ">="]
+    assert len(floors) == 1, f"{requirement}: want exactly one >= floor"
+    return floors[0]
+
+
 def test_committed_proto_code_is_fresh(tmp_path: Path):
-    sys.path.insert(0, str(REPO / "protos"))
-    try:
-        from generate import GENERATED, generate
-    finally:
-        sys.path.pop(0)
+    generate_module = _generate_module()
+    GENERATED, generate = generate_module.GENERATED, generate_module.generate
     generate(tmp_path)
     for name in (*GENERATED, "__init__.py"):
         fresh = (tmp_path / name).read_text()
         assert (PROTO_PACKAGE / name).read_text() == fresh, f"{name} is stale: run `make protos`"
     assert "from . import grasp_pb2" in (PROTO_PACKAGE / "grasp_pb2_grpc.py").read_text()
+
+
+def test_client_floors_cover_what_the_generated_code_demands():
+    # grasp_pb2_grpc.py raises at import under grpcio < GRPC_GENERATED_VERSION, grasp_pb2.py under a
+    # protobuf older than its gencode version: the client must not install such a runtime.
+    demanded = _generate_module().generated_runtime_floors(PROTO_PACKAGE)
+    assert Version(demanded["grpcio"]) >= Version("1.60") and Version(demanded["protobuf"]) >= Version("4.25")
+    project = tomllib.loads((REPO / "clients" / "python" / "pyproject.toml").read_text())["project"]
+    declared = {Requirement(r).name: r for r in project["dependencies"]}
+    for name, version in demanded.items():
+        assert _lower_bound(declared[name]) >= Version(version), (
+            f"clients/python/pyproject.toml says {declared[name]}, the generated code needs {name}>={version}"
+        )
+
+
+def test_lock_pins_the_grpcio_tools_that_wrote_the_committed_code():
+    demanded = _generate_module().generated_runtime_floors(PROTO_PACKAGE)
+    pins = dict(
+        line.split("==", 1) for line in (REPO / "requirements" / "dev.txt").read_text().splitlines() if "==" in line
+    )
+    assert pins["grpcio-tools"] == demanded["grpcio"], (
+        f"requirements/dev.txt has grpcio-tools=={pins['grpcio-tools']}, the committed code says "
+        f"{demanded['grpcio']}: regenerate with `make protos` after `make setup`, or run `make lock`"
+    )
+    # ... and the locked runtime is one the generated code imports under.
+    assert Version(pins["grpcio"]) >= Version(demanded["grpcio"])
+    assert Version(pins["protobuf"]) >= Version(demanded["protobuf"])
 
 
 @pytest.mark.parametrize(
