@@ -4,14 +4,15 @@
 #   docker build -f docker/Dockerfile -t e3grasp:cpu .            # context = repository root
 #   docker run --rm -p 8000:8000 -p 50051:50051 e3grasp:cpu        # add: --backend onnx
 #
-# Build args: TORCH_INDEX_URL points pip at a CPU-only torch wheel index (without it pip takes the
-# default torch build, which also works on CPUs but is far larger); WEIGHTS_CHECK=0 lets the build pass
-# without model/weights/*.safetensors (the container then needs --weights or --random-init).
+# Every Python package comes at the version of the runtime lock requirements/serve.txt (`make lock`).
+# Build args: TORCH_INDEX_URL points pip at a CPU-only torch wheel index, which serves the lock's
+# torch==X+cpu (without it pip takes the default build of the same version, which also works on CPUs but
+# is far larger); WEIGHTS_CHECK=0 lets the build pass without model/weights/*.safetensors (the container
+# then needs --weights or --random-init).
 
 ARG PYTHON_VERSION=3.11
 
 FROM python:${PYTHON_VERSION}-slim-bookworm AS build
-ARG TORCH_VERSION=2.13.0
 ARG TORCH_INDEX_URL=""
 ARG WEIGHTS_CHECK=1
 ENV PIP_NO_CACHE_DIR=1 \
@@ -20,20 +21,25 @@ ENV PIP_NO_CACHE_DIR=1 \
 RUN python -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH
 WORKDIR /src
-# torch first, alone: the biggest and least often changing layer.
-RUN if [ -n "$TORCH_INDEX_URL" ]; then \
-        pip install --no-cache-dir --index-url "$TORCH_INDEX_URL" "torch==${TORCH_VERSION}"; \
+COPY requirements/serve.txt requirements/serve.txt
+# torch first, alone: the biggest and least often changing layer; its dependencies at the locked versions.
+RUN grep -v '^torch==' requirements/serve.txt > /tmp/locked.txt && \
+    torch_pin="$(grep '^torch==' requirements/serve.txt)" && \
+    if [ -n "$TORCH_INDEX_URL" ]; then \
+        pip install --no-cache-dir --extra-index-url "$TORCH_INDEX_URL" -c /tmp/locked.txt "$torch_pin"; \
     else \
-        pip install --no-cache-dir "torch==${TORCH_VERSION}"; \
+        pip install --no-cache-dir -c /tmp/locked.txt "${torch_pin%+cpu}"; \
     fi
+RUN pip install --no-cache-dir -r /tmp/locked.txt
+# Our packages on top, resolving nothing: the lock has every dependency (and setuptools to build them).
 COPY clients/python/ clients/python/
-RUN pip install --no-cache-dir ./clients/python
+RUN pip install --no-cache-dir --no-deps --no-build-isolation ./clients/python
 # Only what the service needs: no training/, no tests/ (setuptools skips absent packages).
 COPY pyproject.toml README.md ./
 COPY e3grasp/ e3grasp/
 COPY model/ model/
 COPY service/ service/
-RUN pip install --no-cache-dir "./[onnx]"
+RUN pip install --no-cache-dir --no-deps --no-build-isolation . && pip check
 # Fail the build, not the pod, when the image would ship without weights; export them to ONNX once here
 # so that `--backend onnx --onnx-dir /opt/e3grasp/onnx` starts without exporting.
 RUN if [ "$WEIGHTS_CHECK" = "1" ]; then \

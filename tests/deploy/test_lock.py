@@ -124,3 +124,14 @@ def test_changelog_names_the_shipped_weights() -> None:
     weights = REPO / "model" / "weights" / "e3gnet-s0.safetensors"
     model_id = f"e3gnet-s0@{hashlib.sha256(weights.read_bytes()).hexdigest()[:12]}"  # as Detector names it
     assert model_id in (REPO / "CHANGELOG.md").read_text(), f"CHANGELOG.md does not say which release ships {model_id}"
+
+
+@pytest.mark.parametrize("dockerfile", ["Dockerfile", "Dockerfile.cuda"])
+def test_images_install_from_the_runtime_lock(dockerfile: str) -> None:
+    text = (REPO / "docker" / dockerfile).read_text().replace("\\\n", " ")
+    assert "COPY requirements/serve.txt requirements/serve.txt" in text
+    assert "!requirements/serve.txt" in (REPO / "docker" / f"{dockerfile}.dockerignore").read_text().splitlines()
+    installs = re.findall(r"pip install [^;&\n]*", text)
+    assert installs and any("-r /tmp/locked.txt" in cmd for cmd in installs)
+    for cmd in installs:  # each one either installs the lock, is constrained by it, or resolves nothing
+        assert "-r /tmp/locked.txt" in cmd or "-c /tmp/locked.txt" in cmd or "--no-deps" in cmd, cmd
