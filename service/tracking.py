@@ -38,11 +38,12 @@ frame's grasp is the one it planned for. With ``DetectOptions.track`` set, the s
   extrinsics: a wrist camera that moves still sees one id per physical grasp. Without extrinsics the
   tracks live in the camera frame, which is right for a fixed camera only.
 
-**Memory.** A tracker holds at most ``max_tracks`` tracks in a few numpy arrays of
-:data:`TRACK_BYTES` bytes per track (:meth:`GraspTracker.max_nbytes`: 64 KiB at the defaults); a
-:class:`TrackerRegistry` hands out at most ``max_streams`` trackers, so tracking never holds more than
-``max_streams × GraspTracker.max_nbytes()`` (64 MiB at the defaults, 12.5 MiB for 200 streams) whatever
-the clients send. The servicer releases a stream's tracker when the stream ends, fails or is cancelled.
+**Memory.** A tracker holds at most ``max_tracks`` tracks in ten numpy arrays, :data:`TRACK_BYTES`
+(160) bytes per track: :meth:`GraspTracker.max_nbytes` is 42,240 bytes at the defaults (256 tracks plus
+array headers). A :class:`TrackerRegistry` hands out at most ``max_streams`` trackers (default 1024), so
+the track arrays never exceed ``max_streams × GraspTracker.max_nbytes()`` (43 MB at the defaults, 8.4 MB
+for 200 streams) whatever the clients send; the Python objects around them add under 1 KB per stream.
+The servicer releases a stream's tracker when the stream ends, fails or is cancelled.
 
 Everything here is numpy + scipy (no torch), so the registry and tracker are testable on their own.
 """

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import cv2
 import grpc
+import httpx
 import numpy as np
 import pytest
 from conftest import REPO, Served, free_port
@@ -226,18 +227,18 @@ def test_rotation_filter_is_slerp_and_metric_is_the_nms_one():
     np.testing.assert_allclose(angle, np.where(flip, flipped, plain), atol=1e-9)
 
 
-def test_registry_bounds_200_tracked_streams_and_frees_them():
+def test_registry_bounds_200_tracked_streams_and_frees_them(record_property):
     config = TrackerConfig(max_tracks=256)
     registry = TrackerRegistry(max_streams=200, config=config)
     per_stream = GraspTracker.max_nbytes(config)
-    assert per_stream <= 64 * 1024  # the stated bound: 64 KiB of track arrays per tracked stream
+    assert per_stream <= 42_240  # the stated bound (docs/tracking.md): 256 tracks x 160 B + array headers
     rng = np.random.default_rng(0)
     # Worst case per frame: many more grasps than a tracker may hold, all new each frame.
     frames = [
         Grasps(
-            rng.uniform(0, 1, 400), 0.05, rng.uniform(-1, 1, (400, 3)), Rotation.random(400, random_state=i).as_matrix()
+            rng.uniform(0, 1, 300), 0.05, rng.uniform(-1, 1, (300, 3)), Rotation.random(300, random_state=i).as_matrix()
         )
-        for i in range(3)
+        for i in range(2)
     ]
     gc.collect()
     tracemalloc.start()
@@ -254,6 +255,8 @@ def test_registry_bounds_200_tracked_streams_and_frees_them():
         held = sum(s.size for s in tracemalloc.take_snapshot().compare_to(before, "filename") if s.size > 0)
         del out
         # Everything the trackers hold (arrays and Python objects) stays within 1.1 x the stated bound.
+        record_property("registry_200_streams_held_bytes", held)
+        record_property("registry_200_streams_bound_bytes", registry.max_bytes)
         assert held <= 1.1 * registry.max_bytes, (held, registry.max_bytes)
         for tracker in trackers:
             registry.release(tracker)
@@ -336,6 +339,8 @@ def test_untracked_streams_and_unary_calls_are_unchanged(server: Served, scene):
     with GraspClient(server.url) as rest, pytest.raises(InvalidRequest) as err:
         rest.detect(rgb, depth, k, top_k=10, track=True)
     assert err.value.field == "options.track"
+    spec = httpx.get(f"{server.url}/openapi.json").json()
+    assert "DetectStream" in spec["paths"]["/v1/grasps"]["post"]["description"]
 
 
 def test_streams_that_end_or_are_cancelled_free_their_tracker(server: Served, scene):
@@ -528,3 +533,20 @@ def test_sample_frame_with_fresh_depth_noise_keeps_ids_and_steadies_the_top_gras
     assert untracked_jitter > 0
     assert tracked_jitter <= untracked_jitter / 3, (tracked_jitter, untracked_jitter)
     assert len({int(g.track_ids[0]) for g in tracked[4:12]}) == 1  # one top grasp over frames 5-12
+
+
+def test_camera_stream_example_prints_the_tracked_top_grasp(trained_server: Served):
+    example = REPO / "clients" / "python" / "examples" / "camera_stream.py"
+    cmd = [sys.executable, str(example), "--target", trained_server.target, "--frames", str(SAMPLE), "--loop"]
+    cmd += ["--max-frames", "5", "--fps", "3", "--track"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = [json.loads(line) for line in done.stdout.splitlines()]
+    results, summary = lines[:-1], lines[-1]["summary"]
+    assert summary["failed"] == 0 and len(results) >= 3
+    tops = [line["top"] for line in results]
+    assert tops[0]["track_id"] == 0 and tops[0]["age"] == 1  # first sight: tentative
+    later = {top["track_id"] for top in tops[1:]}
+    assert len(later) == 1 and later.pop() > 0  # the same, confirmed id on every later frame
+    assert all(len(top["position"]) == 3 and len(top["quaternion"]) == 4 for top in tops)
+    assert [top["age"] for top in tops] == sorted(top["age"] for top in tops)

@@ -355,5 +355,9 @@ class Grasps:
         return self[np.argsort(-self.scores, kind="stable")]
 
     def top(self, k: int) -> Grasps:
-        """The ``k`` best-scoring grasps."""
+        """The ``k`` best-scoring grasps (re-ranked by score).
+
+        A tracked stream's result is already ranked with a sticky top-1 (the previous frame's first grasp
+        stays first until beaten by a margin): take ``grasps[:k]`` to keep that order.
+        """
         return self.sorted_by_score()[: max(int(k), 0)]

@@ -6,10 +6,17 @@ scale and colour intrinsics). The bidirectional ``DetectStream`` keeps one call 
 server is slower than the camera it skips to the newest frame, and the skipped ids arrive in the
 next result's ``dropped_request_ids``, so a slow consumer never builds a queue.
 
+With ``--track`` the server tracks grasps across the stream (``options.track``): each line then also
+carries the top grasp's ``track_id`` (0 until its track is confirmed), ``age`` (frames seen) and smoothed
+pose (``position`` in metres, ``quaternion`` x, y, z, w); the top grasp (``grasps[0]``) changes only when
+another one wins by a margin, so a controller can keep planning towards the same id. Give
+``--extrinsics`` (a JSON 4x4 camera-to-base matrix) and the poses and the tracking are in the base frame.
+
 Run (against ``e3grasp serve``)::
 
     python camera_stream.py --target localhost:50051 --frames ../../../samples --fps 5 --max-frames 20
-    python camera_stream.py --target localhost:50051 --realsense --fps 15
+    python camera_stream.py --target localhost:50051 --frames ../../../samples/scene_0000 --loop --track
+    python camera_stream.py --target localhost:50051 --realsense --fps 15 --track
 
 One JSON object per result goes to stdout (latency = send → result on this machine), then a summary.
 """
@@ -26,7 +33,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from e3grasp_client import E3GraspError, Frame, GraspGrpcClient
+from e3grasp_client import DetectResult, E3GraspError, Frame, GraspGrpcClient
 from frames_dir import iter_frames
 
 
@@ -110,12 +117,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="640x480", help="RealSense stream size WxH")
     p.add_argument("--top-k", type=int, default=10)
     p.add_argument("--min-score", type=float, default=0.0)
+    p.add_argument("--track", action="store_true", help="track grasps across frames; print the top grasp's id")
+    p.add_argument("--extrinsics", type=Path, help="JSON 4x4 camera-to-base matrix: poses (and tracking) in base")
     return p
+
+
+def top_grasp(result: DetectResult) -> dict[str, Any]:
+    """Id, age and pose of the result's top grasp (base frame when extrinsics were given)."""
+    grasps = result.grasps_base if result.grasps_base is not None else result.grasps
+    if not len(grasps):
+        return {"track_id": None}
+    return {
+        "track_id": int(grasps.track_ids[0]),
+        "age": int(grasps.ages[0]),
+        "frame": grasps.frame_id,
+        "position": [round(v, 4) for v in grasps.translations[0].tolist()],
+        "quaternion": [round(v, 4) for v in grasps.as_quaternions()[0].tolist()],
+        "score": round(float(grasps.scores[0]), 4),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    options = {"max_grasps": args.top_k, "min_score": args.min_score}
+    options: dict[str, Any] = {"max_grasps": args.top_k, "min_score": args.min_score}
+    if args.track:
+        options["track"] = True
+    if args.extrinsics:
+        options["extrinsics"] = json.loads(args.extrinsics.read_text())
     if args.realsense:
         width, height = (int(v) for v in args.size.lower().split("x"))
         source = realsense_frames(width, height, int(args.fps or 30), args.max_frames, options)
@@ -137,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
                         grasps=len(result.grasps), best_score=best, server_ms=result.timings.get("total"),
                         dropped=list(result.dropped_request_ids),
                     )  # fmt: skip
+                    if args.track:
+                        line["top"] = top_grasp(result)
                 else:
                     failed += 1
                     line["error"] = f"{type(result.error).__name__}: {result.error}"

@@ -79,7 +79,11 @@ def outcome_json(outcome: DetectOutcome, model_id: str) -> dict[str, Any]:
     summary="Detect grasps in one RGB-D frame",
 )
 async def detect_grasps(request: Request, service: ServiceDep) -> JSONResponse:
-    """Detect 6-DoF grasps; poses in the camera frame (and the base frame when extrinsics are given)."""
+    """Detect 6-DoF grasps; poses in the camera frame (and the base frame when extrinsics are given).
+
+    One request is one frame. Tracking grasps across frames (stable track ids, smoothed poses, a sticky top
+    grasp) is a feature of the gRPC DetectStream (`options.track`, docs/tracking.md); REST refuses `track`.
+    """
     raw = await parse_detect_request(request, service.settings.max_request_bytes)
     outcome = await service.detect(raw)
     return JSONResponse(outcome_json(outcome, service.model_id))
