@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -93,21 +94,28 @@ def dist(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def server_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Clean venv: the runtime lock, then both wheels without resolving anything else; ``pip check``."""
+def server_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Clean venv: the runtime lock, then both wheels without resolving anything else; ``pip check``.
+    Removed afterwards (1.5 GB, mostly torch)."""
     python = _clean_venv(tmp_path_factory.mktemp("server") / "venv")
-    _pip(python, "install", "-q", "-r", str(REPO / "requirements" / "serve.txt"))
-    _pip(python, "install", "-q", "--no-deps", "--no-index", str(dist["server_wheel"]), str(dist["client_wheel"]))
-    _pip(python, "check")  # the lock satisfies every Requires-Dist of both wheels
-    return python
+    try:
+        _pip(python, "install", "-q", "-r", str(REPO / "requirements" / "serve.txt"))
+        _pip(python, "install", "-q", "--no-deps", "--no-index", str(dist["server_wheel"]), str(dist["client_wheel"]))
+        _pip(python, "check")  # the lock satisfies every Requires-Dist of both wheels
+        yield python
+    finally:
+        shutil.rmtree(python.parents[1], ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
-def client_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
+def client_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """Clean venv with only the client wheel and its dependencies (at the locked versions)."""
     python = _clean_venv(tmp_path_factory.mktemp("client") / "venv")
-    _pip(python, "install", "-q", str(dist["client_wheel"]), "-c", str(REPO / "requirements" / "dev.txt"))
-    return python
+    try:
+        _pip(python, "install", "-q", str(dist["client_wheel"]), "-c", str(REPO / "requirements" / "dev.txt"))
+        yield python
+    finally:
+        shutil.rmtree(python.parents[1], ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
