@@ -31,6 +31,11 @@ class AugmentConfig:
     dropout: float = 0.02
     edge_drop_prob: float = 0.5
     edge_jump_m: float = 0.02
+    # Colour dropout: depth carries the sim-to-real transfer (sim-to-real.md); colour is a cue the
+    # network may use but must not need. Grey keeps the luminance, flat removes colour altogether.
+    grey_prob: float = 0.25
+    flat_prob: float = 0.1
+    channel_shuffle_prob: float = 0.2
 
 
 def jitter_colour(rgb: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
@@ -42,7 +47,20 @@ def jitter_colour(rgb: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator)
     x = x * rng.uniform(1 - cfg.brightness, 1 + cfg.brightness)
     x = x * rng.uniform(1 - cfg.channel_gain, 1 + cfg.channel_gain, size=3).astype(np.float32)
     x = x + rng.normal(0.0, cfg.rgb_noise, size=x.shape).astype(np.float32)
-    return np.clip(x, 0, 255).astype(np.uint8)
+    return drop_colour(np.clip(x, 0, 255).astype(np.uint8), cfg, rng)
+
+
+def drop_colour(rgb: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator) -> np.ndarray:
+    """With the configured probabilities: flat grey, greyscale, or shuffled channels; else unchanged."""
+    draw = rng.random()
+    if draw < cfg.flat_prob:
+        return np.full_like(rgb, int(rng.integers(60, 200)))
+    if draw < cfg.flat_prob + cfg.grey_prob:
+        grey = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+        return np.repeat(np.clip(grey, 0, 255).astype(np.uint8)[..., None], 3, axis=2)
+    if draw < cfg.flat_prob + cfg.grey_prob + cfg.channel_shuffle_prob:
+        return np.ascontiguousarray(rgb[..., rng.permutation(3)])
+    return rgb
 
 
 def corrupt_depth(depth_m: np.ndarray, cfg: AugmentConfig, rng: np.random.Generator) -> np.ndarray:

@@ -69,6 +69,8 @@ def export_run(run: Path, out_dir: Path, name: str | None = None, half: bool = T
     state = json.loads((run / STATE).read_text())
     config = E3GNetConfig.from_dict(state["config"])
     net = E3GNet(config)
+    if state.get("reparameterized"):  # a fine-tuning run of fused (shipped) weights
+        net.reparameterize()
     load_checkpoint(run, net)
     net.eval()
     fused = copy.deepcopy(net).reparameterize()
@@ -98,7 +100,9 @@ def export_run(run: Path, out_dir: Path, name: str | None = None, half: bool = T
             " steps + cosine to 2 %",
             "augmentation": "none"
             if args.get("no_augment")
-            else "colour jitter, depth noise/holes/edge dropout, region scale U[0.8, 1.2]",
+            else "colour jitter and colour dropout (grey / flat / channel shuffle), depth noise/holes/edge dropout, "
+            "region scale U[0.8, 1.2]",
+            "init": state.get("init"),
             "seed": args.get("seed"),
             "loss_curve": loss_curve(run),
             "note": note,

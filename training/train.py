@@ -234,6 +234,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from RUN's checkpoint")
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="WEIGHTS",
+        help="fine-tune from a .safetensors weights file (its architecture; --variant is ignored). Shipped "
+        "weights are reparameterised, so the encoder trains in its fused one-conv-per-block form",
+    )
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after this wall time")
     p.add_argument(
         "--time-schedule",
@@ -332,9 +339,28 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     run = Path(args.out)
     run.mkdir(parents=True, exist_ok=True)
 
-    config = E3GNetConfig().with_variant(args.variant).with_input_size(args.width, args.height)
     torch.manual_seed(args.seed)
-    net = E3GNet(config).to(device)
+    init: dict[str, Any] | None = None
+    if args.init:
+        from model.weights import WeightsError, load_weights
+
+        try:
+            net, card = load_weights(args.init, input_size=(args.width, args.height))
+        except WeightsError as exc:
+            raise SystemExit(f"--init: {exc}") from None
+        config = net.config
+        init = {"path": str(args.init), "sha256": card["sha256"], "model_id": card.get("model_id")}
+        reparameterized = bool(card.get("reparameterized"))
+    else:
+        config = E3GNetConfig().with_variant(args.variant).with_input_size(args.width, args.height)
+        net = E3GNet(config)
+        reparameterized = False
+    if args.resume and (run / STATE).exists() and not reparameterized:
+        # A fine-tuning run resumed without --init: its checkpoint holds the fused encoder.
+        if json.loads((run / STATE).read_text()).get("reparameterized"):
+            net.reparameterize()
+            reparameterized = True
+    net = net.to(device).train()
     opt = build_optimizer(net, args.lr, args.weight_decay)
     source = open_source(args.data, config, args.seed, args.split)
     state: dict[str, Any] = {"step": 0, "epoch": 0, "batch_in_epoch": 0, "images_seen": 0, "train_seconds": 0.0}
@@ -354,7 +380,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         loss_weights=dataclasses.asdict(args.loss_weights),
         world_size=world,
         device=torch.cuda.get_device_name(device) if use_cuda else f"cpu ({os.cpu_count()} cores)",
+        reparameterized=reparameterized,
     )
+    if init is not None:
+        state.setdefault("init", init)
     model: nn.Module = TrainStep(net, args.loss_weights).to(device)
     if world > 1:
         model = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if use_cuda else None)

@@ -78,7 +78,11 @@ def test_writes_graspnet_layout(dataset: tuple[Path, Path]) -> None:
     assert ds.scene_ids("train") == [0, 1]
     assert ds.view_ids(0) == [0, 1]
     view = ds.load_view(1, 1)
-    assert view.rgb.shape == (64, 96, 3) and view.depth.shape == (64, 96)
+    info1 = json.loads((base / "a" / "scenes" / "scene_0001" / "e3grasp_scene.json").read_text())
+    # Robot-cell world: --size gives the width; the height follows the scene's sensor aspect ratio.
+    height = info1["height"]
+    assert view.rgb.shape == (height, 96, 3) and view.depth.shape == (height, 96)
+    assert info1["world"] == "cell" and info1["sensor"] and info1["generator_version"] == 2
     assert set(np.unique(view.segmentation)) - {0} <= {i + 1 for i in view.object_ids}
     assert len(set(np.unique(view.segmentation)) - {0}) >= 1  # objects are in view
     grasps = ds.load_grasps(0, 0)

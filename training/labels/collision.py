@@ -42,6 +42,7 @@ def scene_collision_labels(
     clouds: list[np.ndarray],
     table_z: float = 0.0,
     geometry: GripperGeometry = GRASPNET_EVAL_GRIPPER,
+    obstacles: list[np.ndarray] | None = None,
 ) -> list[np.ndarray]:
     """Collision labels of all objects' grasps in one scene.
 
@@ -51,6 +52,7 @@ def scene_collision_labels(
         clouds: per object, its surface cloud (Q_k, 3) in its object frame.
         table_z: height of the table top in the world frame.
         geometry: the gripper.
+        obstacles: world-frame surface clouds of unlabelled environment (bin walls, shelves, boxes).
 
     Returns:
         Per object, a (P, A, D) bool array: True = colliding (with itself, the table or another object).
@@ -67,7 +69,7 @@ def scene_collision_labels(
         centers = np.repeat(lab.points.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3], a, axis=0)
         widths = np.repeat(lab.widths.astype(np.float64), a)
         coll |= table_collisions(centers, rot, widths, lab.depths.astype(np.float64), table_z, geometry)
-        others = [c for j, c in enumerate(world_clouds) if j != k]
+        others = [c for j, c in enumerate(world_clouds) if j != k] + list(obstacles or [])
         free = np.flatnonzero(~coll.all(axis=1))
         if others and len(free):
             cloud = np.concatenate(others)

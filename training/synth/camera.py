@@ -74,6 +74,40 @@ def sample_camera_poses(
     return np.stack(poses)
 
 
+def sample_cell_cameras(
+    rng: np.random.Generator,
+    count: int,
+    target: np.ndarray,
+    distance_m: tuple[float, float] = (0.3, 1.3),
+    tilt_deg: tuple[float, float] = (0.0, 60.0),
+    facing_azimuth: float | None = None,
+    azimuth_spread_deg: float = 70.0,
+    roll_deg: float = 15.0,
+    target_jitter_m: float = 0.05,
+) -> np.ndarray:
+    """Robot-cell cameras: 0.3–1.3 m from the target, tilted 0–60° from looking straight down.
+
+    With ``facing_azimuth`` (the direction from the workspace to a back wall) every camera stands on the
+    opposite side, within ±``azimuth_spread_deg``, and so looks towards the wall, as a cell camera does.
+    """
+    poses = []
+    start = rng.uniform(0, 2 * np.pi)
+    for i in range(count):
+        if facing_azimuth is None:
+            azimuth = start + 2 * np.pi * i / count + rng.uniform(-0.5, 0.5) * 2 * np.pi / max(count, 1)
+        else:
+            azimuth = facing_azimuth + np.pi + np.deg2rad(rng.uniform(-azimuth_spread_deg, azimuth_spread_deg))
+        tilt = np.deg2rad(rng.uniform(*tilt_deg))
+        distance = rng.uniform(*distance_m)
+        aim = np.asarray(target, float) + rng.uniform(-target_jitter_m, target_jitter_m, 3) * [1, 1, 0.3]
+        eye = aim + distance * np.array([np.sin(tilt) * np.cos(azimuth), np.sin(tilt) * np.sin(azimuth), np.cos(tilt)])
+        roll = np.deg2rad(rng.uniform(-roll_deg, roll_deg))
+        if tilt < np.deg2rad(10):  # looking down: any image orientation is as likely
+            roll = rng.uniform(-np.pi, np.pi)
+        poses.append(look_at(eye, aim, roll))
+    return np.stack(poses)
+
+
 def gl_projection(
     k: CameraIntrinsics, width: int, height: int, near: float, far: float, offset=TINY_RENDERER_OFFSET
 ) -> np.ndarray:

@@ -51,6 +51,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects-per-scene", type=_range, default=(5, 10), metavar="MIN-MAX")
     p.add_argument("--object-list", default=str(OBJECT_LIST), help="object list JSON (default: the committed one)")
     p.add_argument("--label-points", type=int, default=500, help="surface points sampled per object label")
+    p.add_argument(
+        "--world",
+        choices=["cell", "tabletop"],
+        default="cell",
+        help="cell: robot cells, sensor families, textures (generator v2, default); tabletop: the v1 world",
+    )
+    p.add_argument(
+        "--mix",
+        default="",
+        help="scene-part probabilities, e.g. 'bin=0.5,robot=0' or 'none' (parts: finite_table, bin, tray, "
+        "back_wall, shelf, boxes, robot, single_object; see training/synth/environment.py)",
+    )
+    p.add_argument("--sensors", default="all", help="comma-separated sensor profiles or 'all' (sensors.py)")
+    p.add_argument("--no-textures", action="store_true", help="flat colours (no procedural textures)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--log", help="also log to this file")
     return p
@@ -86,6 +100,10 @@ def main(argv: list[str]) -> int:
             objects_per_scene=args.objects_per_scene,
             object_list=args.object_list,
             label_points=args.label_points,
+            world=args.world,
+            mix=args.mix,
+            sensors=args.sensors,
+            textures=not args.no_textures,
         )
         scene_ids = split_scene_ids(args.split, args.scenes)
     except ValueError as exc:

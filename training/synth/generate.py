@@ -21,15 +21,20 @@ import numpy as np
 
 from training.labels.antipodal import LabelFileError, ObjectGrasps, antipodal_grasps, surface_cloud
 from training.labels.collision import scene_collision_labels
-from training.synth.camera import intrinsic_matrix, realsense_intrinsics, sample_camera_poses
+from training.synth.camera import intrinsic_matrix, realsense_intrinsics, sample_camera_poses, sample_cell_cameras
+from training.synth.environment import CellMix, RobotParts, build_cell, random_colour, table_layout
 from training.synth.layout import FACTOR_DEPTH, SceneRecord, scene_name, write_model, write_scene
 from training.synth.noise import add_depth_noise
 from training.synth.objects import OBJECT_LIST, ObjectLibrary
 from training.synth.scene import TabletopScene, collision_hull_path
+from training.synth.sensors import SENSORS, apply_sensor, sensor_by_name
+from training.synth.textures import random_light, texture_view
 
 log = logging.getLogger("e3grasp.synth")
 
-GENERATOR_VERSION = 1
+# 1: tabletop clutter on an endless plane, one camera; 2: robot cells (training/synth/environment.py),
+# sensor families (sensors.py), procedural textures and lighting (textures.py).
+GENERATOR_VERSION = 2
 # Scene ids per split, so that runs of different splits never collide (GraspNet: 0–99 train,
 # 100–189 test); our test scenes sit far above any train run.
 SPLIT_FIRST_SCENE = {"train": 0, "seen": 5000, "novel": 6000}
@@ -52,6 +57,10 @@ class SynthConfig:
     object_list: str = str(OBJECT_LIST)
     camera: str = "realsense"
     label_points: int = 500
+    world: str = "cell"  # "cell" (generator v2) or "tabletop" (the v1 world: endless plane, one camera)
+    mix: str = ""  # CellMix overrides, e.g. "bin=0.5,robot=0" (see environment.CellMix)
+    sensors: str = "all"  # comma-separated sensor profile names, or "all"
+    textures: bool = True
 
     def __post_init__(self) -> None:
         if self.split not in SPLIT_FIRST_SCENE:
@@ -63,6 +72,20 @@ class SynthConfig:
         lo, hi = self.objects_per_scene
         if not 1 <= lo <= hi:
             raise ValueError(f"objects_per_scene must satisfy 1 <= min <= max, got {self.objects_per_scene}")
+        if self.world not in ("cell", "tabletop"):
+            raise ValueError(f"world must be 'cell' or 'tabletop', got {self.world!r}")
+        CellMix.parse(self.mix)  # raises ValueError naming the bad part
+        self.sensor_profiles()
+
+    def cell_mix(self) -> CellMix:
+        """The scene-part probabilities of this run."""
+        return CellMix.parse(self.mix)
+
+    def sensor_profiles(self) -> list:
+        """The sensor profiles scenes draw from."""
+        if self.sensors == "all":
+            return list(SENSORS)
+        return [sensor_by_name(name.strip()) for name in self.sensors.split(",") if name.strip()]
 
 
 @dataclass
@@ -143,6 +166,12 @@ class SceneGenerator:
 
     def generate(self, scene_id: int) -> dict:
         """Make and write one scene; returns timings (s) per stage."""
+        if self.config.world == "tabletop":
+            return self._write(scene_id, *self._tabletop(scene_id))
+        return self._write(scene_id, *self._cell(scene_id))
+
+    def _tabletop(self, scene_id: int) -> tuple:
+        """Generator v1: clutter on an endless plane, GraspNet's RealSense, placeholder noise."""
         cfg = self.config
         rng = np.random.default_rng([cfg.seed, scene_id])
         times: dict[str, float] = {}
@@ -170,11 +199,85 @@ class SceneGenerator:
                 depth.append(np.clip(np.round(depth_m * FACTOR_DEPTH), 0, 65535).astype(np.uint16))
                 label.append(view.segmentation)
             times["render"] = time.perf_counter() - t
+            extra = {"world": "tabletop", "width": cfg.width, "height": cfg.height}
+            return object_ids, poses, cameras, intr, rgb, depth, label, [], extra, times
+
+    def _cell(self, scene_id: int) -> tuple:
+        """Generator v2: a robot cell (table edges, bins, walls, shelves, distractors, robot parts),
+        a sensor drawn per scene with its family's depth artefacts, textures and lighting."""
+        cfg = self.config
+        mix = cfg.cell_mix()
+        rng = np.random.default_rng([cfg.seed, scene_id])
+        times: dict[str, float] = {}
+        t = time.perf_counter()
+        if rng.random() < mix.single_object:
+            count = 1
+        else:
+            count = int(rng.integers(cfg.objects_per_scene[0], cfg.objects_per_scene[1] + 1))
+        object_ids = [int(i) for i in rng.choice(self.pool, size=min(count, len(self.pool)), replace=False)]
+        colours = np.array([random_colour(rng) for _ in object_ids])
+        for object_id in object_ids:
+            write_model(self.root, object_id, self.library.mesh(object_id))
+        profiles = cfg.sensor_profiles()
+        sensor = profiles[int(rng.integers(len(profiles)))]
+        intr, height = sensor.intrinsics(cfg.width, rng)
+        with TabletopScene(self.library, **table_layout(mix, rng)) as scene:
+            distractors = [i for i in self.pool if i not in object_ids]
+            cell = build_cell(scene, mix, rng, distractors)
+            spread = 0.02 if count == 1 else 0.1
+            scene.drop_objects(object_ids, rng, colours, spread=spread)
+            poses = scene.object_poses()
+            times["settle"] = time.perf_counter() - t
+            target = np.array([*np.median(poses[:, :2, 3], axis=0), 0.03])
+            cameras = sample_cell_cameras(rng, cfg.views, target, facing_azimuth=cell.wall_azimuth)
+            robot = RobotParts(scene, rng) if rng.random() < mix.robot else None
+            cell.robot = robot is not None
+            t = time.perf_counter()
+            rgb, depth, label = [], [], []
+            for cam in cameras:
+                if robot is not None:
+                    robot.place(cam, target, rng, visible=rng.random() < 0.75)
+                light = rng.normal(size=3) * [1, 1, 0.3] + [0, 0, 2]
+                view = scene.render(cam, intr, cfg.width, height, light_dir=light, light=random_light(rng))
+                image = view.rgb
+                if cfg.textures and view.body_ids is not None:
+                    image = texture_view(image, view.body_ids, scene.colours, rng)
+                depth_m = apply_sensor(view.depth_m, intr, sensor, rng) if cfg.noise else view.depth_m
+                rgb.append(image)
+                depth.append(np.clip(np.round(depth_m * FACTOR_DEPTH), 0, 65535).astype(np.uint16))
+                label.append(view.segmentation)
+            times["render"] = time.perf_counter() - t
+            obstacles = list(scene.env_clouds)
+        extra = {
+            "world": "cell",
+            "width": cfg.width,
+            "height": height,
+            "sensor": sensor.name,
+            "sensor_family": sensor.family,
+            "cell": {"parts": cell.parts, "robot": cell.robot, "inner_half": cell.inner_half},
+        }
+        return object_ids, poses, cameras, intr, rgb, depth, label, obstacles, extra, times
+
+    def _write(
+        self,
+        scene_id: int,
+        object_ids: list[int],
+        poses: np.ndarray,
+        cameras: np.ndarray,
+        intr,
+        rgb: list[np.ndarray],
+        depth: list[np.ndarray],
+        label: list[np.ndarray],
+        obstacles: list[np.ndarray],
+        extra: dict,
+        times: dict[str, float],
+    ) -> dict:
+        cfg = self.config
         t = time.perf_counter()
         labels = [self.labels(i) for i in object_ids]
         times["object_labels"] = time.perf_counter() - t
         t = time.perf_counter()
-        collision = scene_collision_labels(labels, poses, [self.cloud(i) for i in object_ids])
+        collision = scene_collision_labels(labels, poses, [self.cloud(i) for i in object_ids], obstacles=obstacles)
         times["collision"] = time.perf_counter() - t
         t = time.perf_counter()
         info = {
@@ -183,9 +286,8 @@ class SceneGenerator:
             "config": {k: v for k, v in asdict(cfg).items() if k != "out"},
             "split": cfg.split,
             "depth_scale": 1.0 / FACTOR_DEPTH,
-            "width": cfg.width,
-            "height": cfg.height,
             "table_z": 0.0,
+            **extra,
         }
         record = SceneRecord(
             scene_id=scene_id,

@@ -32,7 +32,8 @@ class RenderedView:
 
     rgb: np.ndarray  # (H, W, 3) uint8
     depth_m: np.ndarray  # (H, W) float64 z-depth, 0 = nothing hit
-    segmentation: np.ndarray  # (H, W) int32: 0 = table/background, object id + 1 else
+    segmentation: np.ndarray  # (H, W) int32: 0 = table/background/environment, object id + 1 else
+    body_ids: np.ndarray | None = None  # (H, W) int32 pybullet body per pixel, -1 = nothing hit
 
 
 def collision_hull_path(library: ObjectLibrary, object_id: int) -> Path:
@@ -59,23 +60,87 @@ class TabletopScene:
         table_rgb: table colour (0–1).
     """
 
-    def __init__(self, library: ObjectLibrary, table_rgb: tuple[float, float, float] = (0.6, 0.5, 0.4)) -> None:
+    def __init__(
+        self,
+        library: ObjectLibrary,
+        table_rgb: tuple[float, float, float] = (0.6, 0.5, 0.4),
+        table_half: tuple[float, float] = (1.0, 1.0),
+        table_center: tuple[float, float] = (0.0, 0.0),
+        floor_rgb: tuple[float, float, float] | None = None,
+        floor_z: float = -0.75,
+    ) -> None:
         self.library = library
         self.client = pybullet.connect(pybullet.DIRECT)
         pybullet.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pybullet.setTimeStep(TIME_STEP, physicsClientId=self.client)
-        half = [1.0, 1.0, 0.02]
-        self.table = pybullet.createMultiBody(
-            0,
-            pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half, physicsClientId=self.client),
-            pybullet.createVisualShape(
-                pybullet.GEOM_BOX, halfExtents=half, rgbaColor=[*table_rgb, 1], physicsClientId=self.client
-            ),
-            basePosition=[0, 0, -half[2]],
-            physicsClientId=self.client,
-        )
         self.bodies: list[int] = []
         self.object_ids: list[int] = []
+        self.env_bodies: list[int] = []
+        self.env_clouds: list[np.ndarray] = []  # world-frame surface points of the environment, for collisions
+        self.colours: dict[int, tuple[float, float, float]] = {}
+        half = [table_half[0], table_half[1], 0.02]
+        self.table = self.add_box(half, [table_center[0], table_center[1], -half[2]], table_rgb, cloud=False)
+        if floor_rgb is not None:  # a finite table stands on a floor, so its edges are visible
+            self.add_box([3.0, 3.0, 0.01], [0.0, 0.0, floor_z - 0.01], floor_rgb, cloud=False)
+
+    def add_box(
+        self,
+        half_extents: list[float],
+        position: list[float],
+        rgb: tuple[float, float, float],
+        rotation: np.ndarray | None = None,
+        cloud: bool = True,
+        collide: bool = True,
+    ) -> int:
+        """Add a static environment box (no grasp labels, label 0); returns its body id.
+
+        With ``cloud`` its surface is sampled (4 mm) into :attr:`env_clouds` so that the scene's grasp
+        labels treat it as an obstacle.
+        """
+        quat = _matrix_to_xyzw(rotation) if rotation is not None else [0.0, 0.0, 0.0, 1.0]
+        col = (
+            pybullet.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half_extents, physicsClientId=self.client)
+            if collide
+            else -1
+        )
+        vis = pybullet.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=half_extents, rgbaColor=[*rgb, 1], physicsClientId=self.client
+        )
+        body = pybullet.createMultiBody(
+            0, col, vis, basePosition=list(position), baseOrientation=quat, physicsClientId=self.client
+        )
+        self.env_bodies.append(body)
+        self.colours[body] = tuple(float(c) for c in rgb)
+        if cloud:
+            r = rotation if rotation is not None else np.eye(3)
+            self.env_clouds.append(box_surface_points(np.asarray(half_extents)) @ r.T + np.asarray(position))
+        return body
+
+    def add_static_object(self, object_id: int, pose: np.ndarray, rgb: tuple[float, float, float]) -> int:
+        """Add an object mesh as unlabelled environment (a distractor on a shelf or a box)."""
+        vis = pybullet.createVisualShape(
+            pybullet.GEOM_MESH,
+            fileName=str(self.library.mesh_path(object_id)),
+            rgbaColor=[*rgb, 1],
+            physicsClientId=self.client,
+        )
+        body = pybullet.createMultiBody(
+            0,
+            -1,
+            vis,
+            basePosition=pose[:3, 3].tolist(),
+            baseOrientation=_matrix_to_xyzw(pose[:3, :3]),
+            physicsClientId=self.client,
+        )
+        self.env_bodies.append(body)
+        self.colours[body] = tuple(float(c) for c in rgb)
+        return body
+
+    def move_body(self, body: int, pose: np.ndarray) -> None:
+        """Place a static body at a 4×4 pose (robot parts follow each view's camera)."""
+        pybullet.resetBasePositionAndOrientation(
+            body, pose[:3, 3].tolist(), _matrix_to_xyzw(pose[:3, :3]), physicsClientId=self.client
+        )
 
     def close(self) -> None:
         """Disconnect the physics client."""
@@ -114,15 +179,19 @@ class TabletopScene:
         )
         self.bodies.append(body)
         self.object_ids.append(int(object_id))
+        self.colours[body] = tuple(float(c) for c in rgb)
         return body
 
-    def drop_objects(self, object_ids: list[int], rng: np.random.Generator, colours: np.ndarray) -> None:
+    def drop_objects(
+        self, object_ids: list[int], rng: np.random.Generator, colours: np.ndarray, spread: float = 0.1
+    ) -> None:
         """Drop objects from 15–45 cm at random orientations into a pen and settle them (see module doc)."""
         walls = self._add_pen()
         for k, object_id in enumerate(object_ids):
             pose = np.eye(4)
             pose[:3, :3] = _random_rotation(rng)
-            pose[:3, 3] = [rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 0.15 + 0.3 * k / max(len(object_ids), 1)]
+            z = 0.15 + 0.3 * k / max(len(object_ids), 1)
+            pose[:3, 3] = [rng.uniform(-spread, spread), rng.uniform(-spread, spread), z]
             self.add_object(object_id, pose, tuple(colours[k]))
         self._settle(max_steps=2400, min_steps=240)
         for wall in walls:
@@ -142,14 +211,23 @@ class TabletopScene:
         return np.stack(poses) if poses else np.zeros((0, 4, 4))
 
     def render(
-        self, camera_pose: np.ndarray, intrinsics: CameraIntrinsics, width: int, height: int, light_dir=None
+        self,
+        camera_pose: np.ndarray,
+        intrinsics: CameraIntrinsics,
+        width: int,
+        height: int,
+        light_dir=None,
+        light: dict | None = None,
     ) -> RenderedView:
-        """Render RGB, metric z-depth and object ids from an OpenCV camera→world pose."""
+        """Render RGB, metric z-depth and object ids from an OpenCV camera→world pose.
+
+        ``light`` passes TinyRenderer's light settings (``lightColor``, ``lightAmbientCoeff``, …).
+        """
         view = gl_view(camera_pose)
         proj = gl_projection(intrinsics, width, height, NEAR, FAR)
-        kwargs = {}
+        kwargs: dict = dict(light or {})
         if light_dir is not None:
-            kwargs = {"lightDirection": list(map(float, light_dir)), "shadow": 1}
+            kwargs.update({"lightDirection": list(map(float, light_dir)), "shadow": 1})
         _, _, rgba, depth_buf, seg = pybullet.getCameraImage(
             width,
             height,
@@ -167,7 +245,10 @@ class TabletopScene:
         labels = np.zeros((height, width), dtype=np.int32)
         for body, object_id in zip(self.bodies, self.object_ids, strict=True):
             labels[seg == body] = object_id + 1
-        return RenderedView(rgb=np.ascontiguousarray(rgba[..., :3]), depth_m=depth, segmentation=labels)
+        body_ids = np.where(seg >= 0, seg & ((1 << 24) - 1), -1).astype(np.int32)
+        return RenderedView(
+            rgb=np.ascontiguousarray(rgba[..., :3]), depth_m=depth, segmentation=labels, body_ids=body_ids
+        )
 
     def _add_pen(self) -> list[int]:
         walls = []
@@ -190,6 +271,21 @@ class TabletopScene:
                     speeds.append(np.linalg.norm(v) + 0.1 * np.linalg.norm(w))
                 if max(speeds, default=0.0) < 0.005:
                     return
+
+
+def box_surface_points(half_extents: np.ndarray, spacing: float = 0.004) -> np.ndarray:
+    """(N, 3) points on the faces of an axis-aligned box centred at 0, about ``spacing`` apart."""
+    faces = []
+    for axis in range(3):
+        a, b = [i for i in range(3) if i != axis]
+        ua = np.linspace(-half_extents[a], half_extents[a], max(2, int(2 * half_extents[a] / spacing) + 1))
+        ub = np.linspace(-half_extents[b], half_extents[b], max(2, int(2 * half_extents[b] / spacing) + 1))
+        ga, gb = np.meshgrid(ua, ub, indexing="ij")
+        for sign in (-1.0, 1.0):
+            face = np.empty((ga.size, 3))
+            face[:, a], face[:, b], face[:, axis] = ga.ravel(), gb.ravel(), sign * half_extents[axis]
+            faces.append(face)
+    return np.concatenate(faces)
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
