@@ -104,11 +104,13 @@ file(WRITE "${CMAKE_CURRENT_BINARY_DIR}/e3grasp_client.pc" "${_pc}")
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/e3grasp_client.pc" DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
 
 # ---------------------------------------------------------------- examples
-if(E3GRASP_BUILD_EXAMPLES)
+if(E3GRASP_BUILD_EXAMPLES OR E3GRASP_BUILD_TESTS)  # the tests read the sample PNGs with it too
   find_package(PNG REQUIRED)
   add_library(e3grasp_examples_png STATIC examples/png_io.cpp)
   target_include_directories(e3grasp_examples_png PUBLIC examples)
   target_link_libraries(e3grasp_examples_png PUBLIC PNG::PNG e3grasp::client)
+endif()
+if(E3GRASP_BUILD_EXAMPLES)
   foreach(tool e3grasp_probe e3grasp_detect)
     add_executable(${tool} examples/${tool}.cpp)
     target_link_libraries(${tool} PRIVATE e3grasp::client e3grasp_examples_png)

@@ -2,6 +2,7 @@
 //
 //   e3grasp_bench [--target HOST:PORT] [--width 1280 --height 720] [--iterations 30] [--warmup 2]
 //                 [--rgb-raw rgb.bin --depth-raw depth.bin] [--intrinsics fx,fy,cx,cy] [--top-k 50]
+//                 [--zero-copy 0|1]
 //
 // * build_us: building the request bytes alone (no network), per way of building them:
 //   `zero_copy` (what detect() does: header by protobuf, pixels as slices of the caller's buffers),
@@ -123,6 +124,7 @@ int main(int argc, char** argv) {
     e3grasp::ClientOptions client_options;
     client_options.timeout_s = 300;
     client_options.retry.max_attempts = 1;
+    client_options.zero_copy = flag("zero-copy", "1") != "0";
     e3grasp::GraspClient client(flags["target"], client_options);
     std::vector<double> unary, stream_ms;
     for (int i = 0; i < warmup + iterations; ++i) {

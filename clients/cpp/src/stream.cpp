@@ -140,11 +140,15 @@ class StreamImpl final : public GraspStream, public grpc::ClientBidiReactor<grpc
     {
       std::lock_guard<std::mutex> lock(mutex_);
       ++stats_.results;
-      auto it = replaced_by_.find(message.request_id());
-      if (it != replaced_by_.end()) {
-        replaced = std::move(it->second);
+      // Frames replaced on the client before this one, or before a frame the server dropped for it.
+      auto take = [&](const std::string& id) {
+        auto it = replaced_by_.find(id);
+        if (it == replaced_by_.end()) return;
+        replaced.insert(replaced.end(), it->second.begin(), it->second.end());
         replaced_by_.erase(it);
-      }
+      };
+      take(message.request_id());
+      for (const auto& id : message.dropped_request_ids()) take(id);
     }
     if (on_result_) {
       if (!parsed) {

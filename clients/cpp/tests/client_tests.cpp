@@ -534,6 +534,36 @@ int test_stream_latest_wins() {
   CHECK(last == "frame-" + std::to_string(n - 1));
   CHECK(collector.results.size() < static_cast<std::size_t>(n));
   CHECK(accounted.size() == static_cast<std::size_t>(n));
+
+  // 1280x720 frames (4.6 MB each over TLS) written back-to-back: a write usually finds the previous
+  // frame still being sent, so frames are replaced on the client as well; all are accounted for.
+  Synthetic big(1280, 720);
+  Collector big_results;
+  auto big_stream = client.stream(big_results.callback());
+  REQUIRE(big_stream.ok());
+  const int m = 8;
+  for (int i = 0; i < m; ++i) {
+    Frame f = big.frame;
+    f.request_id = "big-" + std::to_string(i);
+    REQUIRE(big_stream.value()->write(f).ok());
+  }
+  const Status big_final = big_stream.value()->finish();
+  CHECK_MSG(big_final.ok(), "%s", big_final.to_string().c_str());
+  std::set<std::string> big_accounted;
+  for (auto& r : big_results.results) {
+    REQUIRE(r.ok());
+    big_accounted.insert(r->request_id);
+    last = r->request_id;
+    for (const auto& id : r->dropped_request_ids) big_accounted.insert(id);
+  }
+  const auto big_stats = big_stream.value()->stats();
+  std::printf("back-to-back 1280x720: %zu answers for %d frames, %llu replaced on the client, %llu sent\n",
+              big_results.results.size(), m, static_cast<unsigned long long>(big_stats.replaced),
+              static_cast<unsigned long long>(big_stats.sent));
+  CHECK(last == "big-" + std::to_string(m - 1));
+  CHECK(big_accounted.size() == static_cast<std::size_t>(m));
+  CHECK(big_stats.sent + big_stats.replaced == static_cast<std::uint64_t>(m));
+  // How many are replaced on the client depends on timing (0 on a fast link), so it is only printed.
   return 0;
 }
 
