@@ -31,7 +31,7 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
 
     def __init__(self, service: GraspService, trackers: TrackerRegistry | None = None) -> None:
         self.service = service
-        self.trackers = trackers or TrackerRegistry(registry=service.metrics.registry)
+        self.trackers = trackers if trackers is not None else TrackerRegistry(registry=service.metrics.registry)
 
     def _observe(self, rpc: str, code: grpc.StatusCode, started: float) -> None:
         self.service.metrics.observe_request("grpc", rpc, code.name, time.perf_counter() - started)

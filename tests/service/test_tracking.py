@@ -39,7 +39,14 @@ from e3grasp_client._wire import decode_request, encode_request
 from scipy.spatial.transform import Rotation, Slerp
 
 from service.grpc.convert import grasps_to_proto
-from service.tracking import GraspTracker, TrackerConfig, TrackerRegistry, _slerp_rotations, pose_distances
+from service.tracking import (
+    GraspTracker,
+    StreamTracking,
+    TrackerConfig,
+    TrackerRegistry,
+    _slerp_rotations,
+    pose_distances,
+)
 
 SAMPLE = REPO / "samples" / "scene_0000"
 FLIP = np.array([1.0, -1.0, -1.0])
@@ -267,6 +274,50 @@ def test_registry_bounds_200_tracked_streams_and_frees_them(record_property):
         assert left < 0.02 * held, (left, held)
     finally:
         tracemalloc.stop()
+
+
+def _outcome(grasps: Grasps, extrinsics: np.ndarray | None = None):
+    from model.types import DetectionResult, DetectOptions
+    from service.core import DetectOutcome
+
+    options = DetectOptions(extrinsics=extrinsics, base_frame_id="base")
+    base = grasps.transformed(extrinsics, "base") if extrinsics is not None else None
+    return DetectOutcome(DetectionResult(grasps, options, "test", grasps_base=base), "r", "camera", 0.0, 0.001)
+
+
+def test_stream_tracking_base_frame_reset_and_refusal():
+    positions, rotations, scores = _scene_grasps(6, seed=8)
+    rng = np.random.default_rng(2)
+    extrinsics = np.eye(4)
+    extrinsics[:3, :3] = Rotation.from_euler("xyz", [170, 5, 80], degrees=True).as_matrix()
+    extrinsics[:3, 3] = [0.3, -0.1, 0.6]
+    registry = TrackerRegistry(max_streams=1)
+    first, second = StreamTracking(registry), StreamTracking(registry)
+    for _ in range(3):
+        outcome = _outcome(_observe(positions, rotations, scores, rng, flip=False), extrinsics)
+        first.apply(outcome)
+    result = outcome.result
+    assert np.all(result.grasps_base.track_ids > 0) and result.grasps_base.frame_id == "base"
+    # Camera-frame grasps are the tracked base-frame ones mapped back, with the same ids.
+    np.testing.assert_array_equal(result.grasps.track_ids, result.grasps_base.track_ids)
+    back = result.grasps_base.transformed(np.linalg.inv(extrinsics), "camera")
+    np.testing.assert_allclose(result.grasps.translations, back.translations, atol=1e-9)
+    assert result.grasps.frame_id == "camera" and outcome.timings_ms["track"] > 0
+    # The tracking frame changes (no extrinsics): the tracker resets and says so.
+    outcome = _outcome(_observe(positions, rotations, scores, rng, flip=False))
+    first.apply(outcome)
+    assert any("tracking reset" in w for w in outcome.result.warnings)
+    assert np.all(outcome.result.grasps.ages == 1)
+    # The registry is full: the second stream is served untracked, with a warning, and holds nothing.
+    assert not second.acquire()
+    outcome = _outcome(_observe(positions, rotations, scores, rng))
+    second.apply(outcome)
+    assert any("tracking unavailable" in w for w in outcome.result.warnings)
+    assert not outcome.result.grasps.track_ids.any() and len(registry) == 1
+    first.close()
+    first.close()  # idempotent
+    second.close()
+    assert len(registry) == 0 and StreamTracking(registry).acquire()
 
 
 # -------------------------------------------------------------------------------- the Python type, wire
