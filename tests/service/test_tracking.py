@@ -9,7 +9,7 @@ Against ``e3grasp serve`` (real gRPC over loopback, the real client):
   (ids persist, base-frame positions stay put) and the bundled sample frame streamed 12 times with fresh
   depth noise (ids persist, the top grasp jitters a third as much as untracked).
 
-The measured quality numbers are attached to the test report with ``record_property``.
+The measured quality numbers are attached to the test report with ``record_testsuite_property``.
 """
 
 from __future__ import annotations
@@ -234,7 +234,7 @@ def test_rotation_filter_is_slerp_and_metric_is_the_nms_one():
     np.testing.assert_allclose(angle, np.where(flip, flipped, plain), atol=1e-9)
 
 
-def test_registry_bounds_200_tracked_streams_and_frees_them(record_property):
+def test_registry_bounds_200_tracked_streams_and_frees_them(record_testsuite_property):
     config = TrackerConfig(max_tracks=256)
     registry = TrackerRegistry(max_streams=200, config=config)
     per_stream = GraspTracker.max_nbytes(config)
@@ -262,8 +262,8 @@ def test_registry_bounds_200_tracked_streams_and_frees_them(record_property):
         held = sum(s.size for s in tracemalloc.take_snapshot().compare_to(before, "filename") if s.size > 0)
         del out
         # Everything the trackers hold (arrays and Python objects) stays within 1.1 x the stated bound.
-        record_property("registry_200_streams_held_bytes", held)
-        record_property("registry_200_streams_bound_bytes", registry.max_bytes)
+        record_testsuite_property("registry_200_streams_held_bytes", held)
+        record_testsuite_property("registry_200_streams_bound_bytes", registry.max_bytes)
         assert held <= 1.1 * registry.max_bytes, (held, registry.max_bytes)
         for tracker in trackers:
             registry.release(tracker)
@@ -516,7 +516,9 @@ def _render_orbit(
     return out, {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}
 
 
-def test_rendered_moving_camera_sequence_keeps_ids_in_the_base_frame(trained_server: Served, tmp_path, record_property):
+def test_rendered_moving_camera_sequence_keeps_ids_in_the_base_frame(
+    trained_server: Served, tmp_path, record_testsuite_property
+):
     views, k = _render_orbit(tmp_path)
     frames = [
         Frame(rgb, depth, k, 0.001, request_id=f"v{i}", options={"top_k": 50, "track": True, "extrinsics": pose,
@@ -542,10 +544,10 @@ def test_rendered_moving_camera_sequence_keeps_ids_in_the_base_frame(trained_ser
     camera_path = np.array([r.grasps.translations[r.grasps.track_ids == leader][0] for r in results
                             if (r.grasps.track_ids == leader).any()])  # fmt: skip
     camera_motion = float(np.linalg.norm(camera_path - camera_path[0], axis=1).max())
-    record_property("rendered_top5_id_persistence", round(persistence, 3))
-    record_property("rendered_top_track_frames", len(path))
-    record_property("rendered_top_track_max_drift_mm", round(drift * 1000, 2))
-    record_property("rendered_top_track_camera_motion_mm", round(camera_motion * 1000, 1))
+    record_testsuite_property("rendered_top5_id_persistence", round(persistence, 3))
+    record_testsuite_property("rendered_top_track_frames", len(path))
+    record_testsuite_property("rendered_top_track_max_drift_mm", round(drift * 1000, 2))
+    record_testsuite_property("rendered_top_track_camera_motion_mm", round(camera_motion * 1000, 1))
     assert persistence >= 0.90, persistence
     assert len(path) >= 15, len(path)
     assert drift <= 0.005, drift
@@ -567,7 +569,7 @@ def _noisy_sample_frames(count: int, sigma_units: float, seed: int, **options) -
 
 
 def test_sample_frame_with_fresh_depth_noise_keeps_ids_and_steadies_the_top_grasp(
-    trained_server: Served, record_property
+    trained_server: Served, record_testsuite_property
 ):
     with GraspGrpcClient(trained_server.target, timeout_s=120) as client:
         tracked = [r.grasps for r in _lockstep(client, _noisy_sample_frames(12, 1.5, seed=0, track=True))]
@@ -577,9 +579,9 @@ def test_sample_frame_with_fresh_depth_noise_keeps_ids_and_steadies_the_top_gras
     # Frames 5-12 (1-based): position of whatever each stream returns first.
     tracked_jitter = _jitter_m(np.array([g.translations[0] for g in tracked[4:12]]))
     untracked_jitter = _jitter_m(np.array([g.translations[0] for g in untracked[4:12]]))
-    record_property("noise_top5_id_persistence", round(persistence, 3))
-    record_property("noise_top_jitter_tracked_mm", round(tracked_jitter * 1000, 3))
-    record_property("noise_top_jitter_untracked_mm", round(untracked_jitter * 1000, 3))
+    record_testsuite_property("noise_top5_id_persistence", round(persistence, 3))
+    record_testsuite_property("noise_top_jitter_tracked_mm", round(tracked_jitter * 1000, 3))
+    record_testsuite_property("noise_top_jitter_untracked_mm", round(untracked_jitter * 1000, 3))
     assert persistence >= 0.80, persistence
     assert untracked_jitter > 0
     assert tracked_jitter <= untracked_jitter / 3, (tracked_jitter, untracked_jitter)
