@@ -17,7 +17,8 @@ foreach(case bad_input server_down)
   set_tests_properties(${case} PROPERTIES TIMEOUT 30)
 endforeach()
 
-foreach(case parity padded_stride server_side_invalid health deadline secure stream_latest_wins tracking)
+foreach(case parity padded_stride server_side_invalid health deadline secure stream_latest_wins tracking
+             overload)
   add_test(NAME ${case} COMMAND e3grasp_client_tests ${case} "${STATE}")
   set_tests_properties(${case} PROPERTIES FIXTURES_REQUIRED e3grasp_servers TIMEOUT 60)
 endforeach()

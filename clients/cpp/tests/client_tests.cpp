@@ -567,6 +567,46 @@ int test_stream_latest_wins() {
   return 0;
 }
 
+int test_overload() {
+  // More frames at once than the slow secure server can queue (1 in flight + 4 queued): the rest are
+  // refused with RESOURCE_EXHAUSTED and the server's retry-after (seconds to work off its queue). The
+  // client retries after it while that fits in the 1.5 s deadline, else gives up at once.
+  const int n = 8;
+  std::vector<Status> statuses(n);
+  std::vector<std::thread> threads;
+  e3grasp::GraspClient client(env("secure_target"), secure_options());
+  Synthetic s;
+  const auto start = std::chrono::steady_clock::now();
+  for (int i = 0; i < n; ++i) {
+    threads.emplace_back([&, i] {
+      e3grasp::DetectOptions o;
+      o.timeout_s = 1.5;
+      auto r = client.detect(s.frame, o);
+      statuses[static_cast<std::size_t>(i)] = r.ok() ? Status::Ok() : r.status();
+    });
+  }
+  for (auto& t : threads) t.join();
+  const double took = seconds_since(start);
+  int refused = 0, retried = 0;
+  for (const auto& st : statuses) {
+    if (st.code() == StatusCode::kResourceExhausted) {
+      ++refused;
+      CHECK(st.retry_after_s().has_value() && *st.retry_after_s() >= 1.0);
+      // Retried while the advised wait fit in the deadline, then returned at once.
+      CHECK(st.attempts() >= 1 && st.attempts() <= 4);
+      retried += st.attempts() > 1 ? 1 : 0;
+      std::printf("overloaded: %s\n", st.to_string().c_str());
+    } else {
+      CHECK_MSG(st.ok() || st.code() == StatusCode::kDeadlineExceeded, "%s", st.to_string().c_str());
+    }
+  }
+  std::printf("%d of %d concurrent frames refused as overloaded (%d after a retry), all done in %.2f s\n",
+              refused, n, retried, took);
+  CHECK(refused >= 1);
+  CHECK(took < 2.5);  // nobody waited past the deadline
+  return 0;
+}
+
 int test_tracking() {
   if (!e3grasp::kProtoHasTracking || !e3grasp::kProtoHasTrackOption) {
     std::printf("SKIP: grasp.proto has no tracking fields in this build\n");
@@ -616,6 +656,7 @@ int main(int argc, char** argv) {
       {"health", test_health},
       {"stream_latest_wins", test_stream_latest_wins},
       {"tracking", test_tracking},
+      {"overload", test_overload},
   };
   auto it = cases.find(name);
   if (it == cases.end()) {
