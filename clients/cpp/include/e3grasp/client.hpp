@@ -62,7 +62,8 @@ struct StreamOptions {
 };
 
 /// Called once per answered frame, on a gRPC thread: keep it short (hand the result to your own
-/// queue). A frame that failed on the server arrives as a non-OK Result naming the field.
+/// queue). A frame that failed on the server arrives as a non-OK Result naming the field. It may call
+/// GraspStream::write(), but not finish() or the stream's destructor (they wait for the callbacks).
 using ResultCallback = std::function<void(Result<Detection>)>;
 
 /// One DetectStream call (camera path), from GraspClient::stream().
@@ -85,7 +86,7 @@ class GraspStream {
 };
 
 /// Synchronous, thread-safe client of one e3grasp gRPC server. Constructing it never fails and does
-/// not connect; the first call does.
+/// not connect; the first call does. A moved-from client may only be destroyed or assigned to.
 class GraspClient {
  public:
   /// `target` is "host:port"; a "grpc://" prefix is accepted, "grpcs://" implies TLS.
