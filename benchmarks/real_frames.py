@@ -13,8 +13,15 @@ Reported per frame and per set and in total: top-1 good (what a robot executes) 
 top k (missing grasps count as not good). The data folder resolves against the repository's parent
 (``../shared`` beside the clone), or ``--data``. The frames are third-party; nothing of them is copied.
 
+Methods: ``model`` is the network with ``workspace="none"`` and ``rank="model"`` (``--workspace`` /
+``--rank`` change that base); ``model+auto``, ``model+geometry`` and ``model+auto+geometry`` add
+``workspace="auto"`` and/or ``rank="geometry"``. ``--variants`` picks them (default ``model,model+auto``:
+the raw network and the shipped default; ``all`` = all four). ``baseline`` is the analytic baseline with
+its plain options (``workspace="none"``), the reference of issue 12.
+
 Example:
     e3grasp bench real --set gqcnn_single_object --weights runs/new.safetensors --output real.json
+    e3grasp bench real --variants all
 """
 
 from __future__ import annotations
@@ -256,12 +263,35 @@ def frame_report(detector: Any, folder: Path, top_k: int, on_object_m: float) ->
     }
 
 
+VARIANT_TOKENS = {"auto": {"workspace": "auto"}, "geometry": {"rank": "geometry"}}
+ALL_VARIANTS = ("model", "model+auto", "model+geometry", "model+auto+geometry")
+
+
+def variant_options(name: str, base: DetectOptions) -> DetectOptions:
+    """Options of a variant name such as ``model+auto+geometry`` (tokens after ``model``)."""
+    tokens = name.split("+")
+    if tokens[0] != "model" or any(t not in VARIANT_TOKENS for t in tokens[1:]):
+        raise SystemExit(f"unknown variant {name!r}: use model[+auto][+geometry] or all")
+    changes: dict[str, Any] = {}
+    for token in tokens[1:]:
+        changes.update(VARIANT_TOKENS[token])
+    return base.with_updates(**changes)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="e3grasp bench real", description=__doc__.split("\n\n")[0])
     p.add_argument("--weights", default=None, help="weights file (default: the bundled weights)")
     p.add_argument("--data", type=Path, default=REAL, help=f"real-data folder (default: {REAL})")
     p.add_argument("--set", action="append", dest="sets", default=None, help="only this set (repeatable)")
     p.add_argument("--top-k", type=int, default=10, help="grasps judged per frame (default 10)")
+    p.add_argument("--workspace", choices=("none", "auto"), default=None, help="detector workspace option")
+    p.add_argument("--rank", choices=("model", "geometry"), default=None, help="detector ranking option")
+    p.add_argument(
+        "--variants",
+        default="model,model+auto",
+        help="comma-separated model variants to run side by side (model, model+auto, model+geometry, "
+        "model+auto+geometry) or 'all' (default: model,model+auto); each applies on top of --workspace/--rank",
+    )
     p.add_argument(
         "--objects",
         choices=("mask", "points"),
@@ -280,12 +310,16 @@ def main(argv: list[str] | None = None) -> int:
     from model.detector import GraspDetector
 
     detector = GraspDetector.from_weights(args.weights)
-    options = DetectOptions(max_grasps=args.top_k)
-    methods: dict[str, Method] = {"model": model_method(detector, options)}
+    plain = DetectOptions(max_grasps=args.top_k, workspace="none", rank="model")
+    base = plain.with_updates(workspace=args.workspace or "none", rank=args.rank or "model")
+    names = list(ALL_VARIANTS) if args.variants == "all" else args.variants.split(",")
+    chosen = {n: variant_options(n, base) for n in names}
+    methods: dict[str, Method] = {n: model_method(detector, o) for n, o in chosen.items()}
     if not args.no_baseline:
         from training.baseline import AntipodalBaseline
 
-        methods["baseline"] = model_method(AntipodalBaseline(), options)
+        chosen["baseline"] = plain
+        methods["baseline"] = model_method(AntipodalBaseline(), plain)
     report = run_benchmark(methods, args.data, args.sets, args.top_k, object_points=args.objects == "points")
     if not args.per_frame:
         for record in report["frames"]:
@@ -296,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         "model_id": detector.model_id,
         "weights": args.weights or "bundled",
         "top_k": args.top_k,
-        "options": options.summary(),
+        "options": {n: {k: o.summary()[k] for k in ("max_grasps", "workspace", "rank")} for n, o in chosen.items()},
         "rules": "DESIGN.md 6.1 (benchmarks/real_judge.py)",
         "objects": "object masks; else above the plane" if args.objects == "mask" else "masks or object_points",
         **report,

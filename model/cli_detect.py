@@ -3,6 +3,9 @@
 Example:
     e3grasp detect --rgb color.png --depth depth.png --intrinsics K.json --depth-scale 0.001 \\
         --top-k 10 --output grasps.json
+
+``--method baseline`` runs the analytic antipodal sampler (``training/baseline.py``) instead of E3GNet, with
+the same options and the same JSON document (its ``model_id`` is ``antipodal-baseline``).
 """
 
 from __future__ import annotations
@@ -72,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--depth", type=Path, required=True, help="depth image (16-bit PNG or .npy)")
     p.add_argument("--intrinsics", type=Path, required=True, help="JSON with fx, fy, cx, cy (or K) [, depth_scale]")
     p.add_argument("--depth-scale", type=float, default=None, help="metres per depth unit (default: JSON or 0.001)")
+    p.add_argument(
+        "--method",
+        choices=("model", "baseline"),
+        default="model",
+        help="model = E3GNet (default); baseline = the analytic antipodal sampler on the depth image",
+    )
     p.add_argument("--weights", type=Path, default=None, help="weights file (default: bundled)")
     p.add_argument("--random-init", action="store_true", help="use an untrained seeded model (testing)")
     p.add_argument("--variant", default="s0", help="encoder variant with --random-init")
@@ -81,6 +90,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-score", type=float, default=0.0)
     p.add_argument("--max-width", type=float, default=0.10)
     p.add_argument("--no-collision-check", action="store_true")
+    p.add_argument(
+        "--workspace",
+        choices=("none", "auto"),
+        default=None,
+        help="auto: keep grasps on things standing on the dominant support surface (RANSAC), within its extent",
+    )
+    p.add_argument(
+        "--workspace-box",
+        type=float,
+        nargs=6,
+        default=None,
+        metavar=("X_MIN", "Y_MIN", "Z_MIN", "X_MAX", "Y_MAX", "Z_MAX"),
+        help="keep grasp centres inside this box (m), in the camera frame or with --workspace-box-frame base",
+    )
+    p.add_argument("--workspace-box-frame", choices=("camera", "base"), default="camera")
+    p.add_argument(
+        "--rank",
+        choices=("model", "geometry"),
+        default=None,
+        help="geometry: rank by the network score combined with an antipodal contact score on the cloud",
+    )
     p.add_argument("--extrinsics", type=Path, default=None, help="JSON 4x4 camera-to-base matrix")
     p.add_argument("--output", type=Path, default=None, help="write JSON here (default: stdout)")
     p.add_argument("--overlay", type=Path, default=None, help="also write a PNG with the grasps drawn")
@@ -97,28 +127,40 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
     return w, h
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _build_detector(args: argparse.Namespace) -> Any:
+    """The E3GNet detector or, with ``--method baseline``, the analytic baseline (same ``detect``)."""
+    if args.method == "baseline":
+        from training.baseline import AntipodalBaseline
+
+        return AntipodalBaseline()
     from model.detector import GraspDetector
 
+    size = parse_size(args.input_size)
+    if args.random_init:
+        return GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
+    return GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
-        size = parse_size(args.input_size)
-        if args.random_init:
-            detector = GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
-        else:
-            detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+        detector = _build_detector(args)
         intrinsics = read_intrinsics(args.intrinsics)
         depth_scale = args.depth_scale if args.depth_scale is not None else float(intrinsics.get("depth_scale", 0.001))
         extrinsics = None
         if args.extrinsics is not None:
             extrinsics = np.asarray(json.loads(args.extrinsics.read_text()), dtype=np.float64)
+        chosen = {k: v for k, v in (("workspace", args.workspace), ("rank", args.rank)) if v is not None}
         options = DetectOptions(
             max_grasps=args.top_k,
             min_score=args.min_score,
             max_width=args.max_width,
             collision_check=not args.no_collision_check,
+            workspace_box=tuple(args.workspace_box) if args.workspace_box is not None else None,
+            workspace_box_frame=args.workspace_box_frame,
             extrinsics=extrinsics,
-            return_heatmap=args.overlay is not None,
+            return_heatmap=args.overlay is not None and args.method == "model",
+            **chosen,
         )
         rgb = read_rgb(args.rgb)
         result = detector.detect(rgb, read_depth(args.depth), intrinsics, depth_scale, options)

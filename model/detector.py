@@ -173,6 +173,7 @@ class GraspDetector:
         for i, (frame, prep) in enumerate(zip(frames, prepared, strict=True)):
             tp = time.perf_counter()
             opts = frame.options
+            frame_warnings = list(prep.warnings)
             grasps = postprocess(
                 candidates[i],
                 prep.cloud_depth_m if prep.cloud_depth_m is not None else prep.depth_m,
@@ -181,6 +182,7 @@ class GraspDetector:
                 opts,
                 self.gripper,
                 self.config.gripper.width_margin,
+                frame_warnings,
             )
             grasps.frame_id = opts.frame_id
             grasps_base = None
@@ -205,7 +207,7 @@ class GraspDetector:
                     options=opts,
                     model_id=self.model_id,
                     timings_ms=timings,
-                    warnings=list(prep.warnings),
+                    warnings=frame_warnings,
                     grasps_base=grasps_base,
                     heatmap=heatmap,
                 )

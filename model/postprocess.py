@@ -1,7 +1,10 @@
-"""CPU post-processing of candidate grasps: masks, width range, collision/empty check, NMS, top-k.
+"""CPU post-processing of candidate grasps: masks, workspace, width range, collision/empty check, ranking,
+NMS, top-k.
 
 Defaults follow HGGD / GraspNet practice (NMS 3 cm / 30°, flip-aware; box-gripper collision against the
-observed cloud with a 5 cm approach corridor; width clipped to the gripper's stroke). Pure numpy.
+observed cloud with a 5 cm approach corridor; width clipped to the gripper's stroke). Options add a metric
+workspace box and ``workspace="auto"`` (:mod:`model.workspace`) and ``rank="geometry"`` (network score
+combined with an antipodal contact score, :mod:`model.antipodal`). Pure numpy.
 """
 
 from __future__ import annotations
@@ -9,9 +12,11 @@ from __future__ import annotations
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model.antipodal import combine_scores, contact_scores
 from model.geometry import depth_to_points, project_points, rotation_angle_between
 from model.gripper import GripperGeometry, grasp_collisions
 from model.types import CameraIntrinsics, DetectOptions, InputError
+from model.workspace import auto_workspace, base_up_in_camera, box_keep
 
 # Observed clouds are voxelised at this size before the collision check: 5 mm keeps thin objects and
 # makes the empty check independent of the camera's resolution.
@@ -86,6 +91,7 @@ def postprocess(
     options: DetectOptions,
     gripper: GripperGeometry = GripperGeometry(),
     width_margin: float = 0.0,
+    warnings: list[str] | None = None,
 ) -> Grasps:
     """Filter and rank one frame's candidates.
 
@@ -98,9 +104,11 @@ def postprocess(
         gripper: the box gripper used for the collision and empty checks.
         width_margin: clearance the decoder added to each width; a grasp is dropped only when its contact
             width (width − margin) exceeds the stroke, otherwise its width is clipped into the stroke.
+        warnings: notes for the response are appended here (e.g. ``workspace="auto"`` found no plane).
 
     Returns:
-        Surviving grasps sorted by descending score, at most ``options.max_grasps``.
+        Surviving grasps sorted by descending score, at most ``options.max_grasps``. With
+        ``rank="geometry"`` the scores are the combined scores.
     """
     g = candidates
     finite = np.isfinite(g.translations).all(1) & np.isfinite(g.scores) & (g.translations[:, 2] > 0)
@@ -120,6 +128,7 @@ def postprocess(
             if mask is not None:
                 keep &= _pixel_mask_keep(uv, mask)
         g = g[keep]
+    g = apply_workspace(g, depth_m, intrinsics, options, warnings)
     # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
     # only the best candidates, enough to fill max_grasps several times over after NMS.
     limit = max(CANDIDATES_PER_RESULT * options.max_grasps, MIN_CANDIDATES)
@@ -136,8 +145,43 @@ def postprocess(
             collision_tolerance=COLLISION_TOLERANCE,
         )
         g = g[result.valid]
+    if len(g) and options.rank == "geometry":
+        g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
     g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
     return g[: options.max_grasps]
+
+
+def apply_workspace(
+    grasps: Grasps,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    options: DetectOptions,
+    warnings: list[str] | None = None,
+) -> Grasps:
+    """The metric workspace filters: ``options.workspace_box`` and ``options.workspace == "auto"``.
+
+    Args:
+        grasps: candidates in the camera frame.
+        depth_m: (h, w) metric depth of the observed cloud.
+        intrinsics: intrinsics of ``depth_m``.
+        options: request options (``extrinsics`` give the base frame of the box and the up direction).
+        warnings: a note is appended when ``auto`` finds no support plane (then every grasp is kept).
+
+    Returns:
+        The grasps that pass.
+    """
+    g = grasps
+    if len(g) and options.workspace_box is not None:
+        to_box = options.extrinsics if options.workspace_box_frame == "base" else None
+        g = g[box_keep(g, options.workspace_box, to_box)]
+    if len(g) and options.workspace == "auto":
+        workspace = auto_workspace(depth_m, intrinsics, up=base_up_in_camera(options.extrinsics))
+        if workspace is None:
+            if warnings is not None:
+                warnings.append("workspace auto: no dominant support plane found; no grasp was dropped")
+        else:
+            g = g[workspace.keep(g)]
+    return g
 
 
 def check_source_mask_shapes(options: DetectOptions, source_size: tuple[int, int]) -> None:

@@ -23,6 +23,11 @@ __all__ = [
     "InputError",
 ]
 
+# Values of DetectOptions.workspace, .workspace_box_frame and .rank.
+WORKSPACE_MODES = ("none", "auto")
+BOX_FRAMES = ("camera", "base")
+RANK_MODES = ("model", "geometry")
+
 # Depth scales outside this range (metres per unit) are not a real sensor's.
 MIN_DEPTH_SCALE = 1e-6
 MAX_DEPTH_SCALE = 1.0
@@ -121,6 +126,16 @@ class DetectOptions:
         roi: optional (u_min, v_min, u_max, v_max) box in input-image pixels; grasp centres outside drop.
         workspace_mask: optional (H, W) bool array of the input image; False pixels are ignored.
         object_mask: optional (H, W) bool array; grasp centres must land on True pixels.
+        workspace: ``"none"`` (default) keeps grasps anywhere; ``"auto"`` finds the dominant support surface
+            (a table or a bin floor) by RANSAC on the observed cloud and keeps grasps on things standing on
+            it within its extent (:mod:`model.workspace`); with no such plane a warning is added and every
+            grasp is kept. On the real frames (``e3grasp bench real``) auto lifts top-1 good from 2 to 9 of
+            10 on the gqcnn robot-cell frames and keeps 10 of 10 on nvlabs.
+        workspace_box: optional (x_min, y_min, z_min, x_max, y_max, z_max) box in metres; grasp centres
+            outside it drop.
+        workspace_box_frame: ``"camera"`` or ``"base"`` (needs ``extrinsics``): the frame of ``workspace_box``.
+        rank: ``"model"`` ranks by the network's score; ``"geometry"`` by the geometric mean of the network's
+            score and an antipodal contact score on the observed cloud (:mod:`model.antipodal`).
         extrinsics: optional 4×4 camera-to-base transform; results are also returned in ``base_frame_id``.
         frame_id: name of the camera frame echoed in the results.
         base_frame_id: name of the base frame used with ``extrinsics``.
@@ -137,6 +152,10 @@ class DetectOptions:
     roi: tuple[float, float, float, float] | None = None
     workspace_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
     object_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    workspace: str = "none"
+    workspace_box: tuple[float, float, float, float, float, float] | None = None
+    workspace_box_frame: str = "camera"
+    rank: str = "model"
     extrinsics: np.ndarray | None = field(default=None, repr=False, compare=False)
     frame_id: str = "camera"
     base_frame_id: str = "base"
@@ -173,6 +192,20 @@ class DetectOptions:
             if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-3) or np.linalg.det(rot) < 0:
                 raise InputError("options.extrinsics", "rotation block must be orthonormal with det +1")
             object.__setattr__(self, "extrinsics", t)
+        choices = {"workspace": WORKSPACE_MODES, "workspace_box_frame": BOX_FRAMES, "rank": RANK_MODES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise InputError(f"options.{name}", f"must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if self.workspace_box is not None:
+            box = self.workspace_box
+            if isinstance(box, (str, bytes)) or len(box) != 6:
+                raise InputError("options.workspace_box", "must be (x_min, y_min, z_min, x_max, y_max, z_max) in m")
+            values = tuple(_finite("options.workspace_box", x) for x in box)
+            if any(values[i + 3] <= values[i] for i in range(3)):
+                raise InputError("options.workspace_box", f"needs each max > its min, got {values}")
+            object.__setattr__(self, "workspace_box", values)
+        if self.workspace_box_frame == "base" and self.workspace_box is not None and self.extrinsics is None:
+            raise InputError("options.workspace_box_frame", "'base' needs options.extrinsics (camera-to-base)")
         for name in ("workspace_mask", "object_mask"):
             mask = getattr(self, name)
             if mask is not None:

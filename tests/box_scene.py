@@ -71,3 +71,38 @@ def render_boxes(
 def world_to_camera(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """(N, 3) world points in the camera frame of ``pose`` (world-from-camera)."""
     return (np.asarray(points, dtype=np.float64) - pose[:3, 3]) @ pose[:3, :3]
+
+
+def render_upright_cylinder(
+    centre_xy: tuple[float, float],
+    radius: float,
+    height: float,
+    pose: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    size: tuple[int, int],
+) -> np.ndarray:
+    """Metric depth (0 = missed) of a closed cylinder standing on the world z = 0 plane (a can)."""
+    w, h = size
+    k = intrinsics
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1) @ pose[:3, :3].T
+    o = pose[:3, 3] - np.array([centre_xy[0], centre_xy[1], 0.0])
+    depth = np.full((h, w), np.inf)
+    # Side wall: |o_xy + t·d_xy| = r, the nearer root, with 0 <= z <= height.
+    a = rays[..., 0] ** 2 + rays[..., 1] ** 2
+    b = 2 * (o[0] * rays[..., 0] + o[1] * rays[..., 1])
+    c = o[0] ** 2 + o[1] ** 2 - radius**2
+    disc = b**2 - 4 * a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t_side = (-b - np.sqrt(disc)) / (2 * a)
+        z_side = o[2] + t_side * rays[..., 2]
+        side = (disc > 0) & (t_side > 0) & (z_side >= 0) & (z_side <= height)
+        depth[side] = t_side[side]
+        # Top cap: z = height, inside the radius.
+        t_top = (height - o[2]) / rays[..., 2]
+    x_top = o[0] + t_top * rays[..., 0]
+    y_top = o[1] + t_top * rays[..., 1]
+    top = (t_top > 0) & (x_top**2 + y_top**2 <= radius**2) & (t_top < depth)
+    depth[top] = t_top[top]
+    depth[~np.isfinite(depth)] = 0.0
+    return depth

@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model.antipodal import estimate_normals  # shared with the detector's geometric ranking
 from model.geometry import depth_to_points
 from model.gripper import GripperGeometry, grasp_collisions
-from model.postprocess import COLLISION_TOLERANCE, COLLISION_VOXEL, EMPTY_THRESHOLD, grasp_nms
+from model.postprocess import COLLISION_TOLERANCE, COLLISION_VOXEL, EMPTY_THRESHOLD, apply_workspace, grasp_nms
 from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
 
 __all__ = ["AntipodalBaseline", "BaselineConfig", "estimate_normals", "remove_dominant_plane"]
@@ -73,40 +74,6 @@ class BaselineConfig:
     push_in: tuple[float, ...] = (0.02, 0.01, 0.0)
     max_pairs: int = 400
     seed: int = 0
-
-
-def estimate_normals(points: np.ndarray, valid: np.ndarray, step: int = 2, max_jump: float = 0.03) -> np.ndarray:
-    """Per-pixel unit normals of an (H, W, 3) point map, facing the camera; NaN where undefined.
-
-    Args:
-        points: (H, W, 3) camera-frame point map.
-        valid: (H, W) bool, pixels with a depth.
-        step: central-difference offset (pixels).
-        max_jump: relative depth difference across the stencil beyond which the pixel is an edge.
-    """
-    h, w, _ = points.shape
-    normals = np.full((h, w, 3), np.nan)
-    s = step
-    if h <= 2 * s or w <= 2 * s:
-        return normals
-    centre = points[s:-s, s:-s]
-    right, left = points[s:-s, 2 * s :], points[s:-s, : -2 * s]
-    down, up = points[2 * s :, s:-s], points[: -2 * s, s:-s]
-    ok = valid[s:-s, s:-s] & valid[s:-s, 2 * s :] & valid[s:-s, : -2 * s] & valid[2 * s :, s:-s]
-    ok &= valid[: -2 * s, s:-s]
-    z = np.maximum(centre[..., 2], 1e-6)
-    for neighbour in (right, left, down, up):
-        ok &= np.abs(neighbour[..., 2] - centre[..., 2]) < max_jump * z
-    n = np.cross(right - left, down - up)
-    length = np.linalg.norm(n, axis=-1, keepdims=True)
-    ok &= length[..., 0] > 1e-12
-    n = n / np.maximum(length, 1e-12)
-    # Face the camera: the normal points back along the viewing ray.
-    flip = np.einsum("hwk,hwk->hw", n, centre) > 0
-    n[flip] *= -1.0
-    n[~ok] = np.nan
-    normals[s:-s, s:-s] = n
-    return normals
 
 
 def remove_dominant_plane(
@@ -184,7 +151,8 @@ class AntipodalBaseline:
             depth: (H, W) depth in sensor units, 0 = invalid.
             intrinsics: anything ``CameraIntrinsics.from_any`` accepts.
             depth_scale: metres per depth unit.
-            options: width range, NMS thresholds, ``max_grasps``, ``collision_check``.
+            options: width range, NMS thresholds, ``max_grasps``, ``collision_check``, the workspace box and
+                ``workspace="auto"``, ``extrinsics`` (``grasps_base``); ``rank`` and the pixel masks are ignored.
 
         Returns:
             :class:`DetectionResult` with grasps sorted by descending score (camera frame).
@@ -213,6 +181,8 @@ class AntipodalBaseline:
         pairs, quality = _antipodal_pairs(seeds, seed_normals, cfg.min_width, max_gap, cfg.max_friction)
         pairs, quality = pairs[: cfg.max_pairs], quality[: cfg.max_pairs]
         grasps = _pairs_to_grasps(seeds, pairs, quality, cfg, options)
+        warnings: list[str] = []
+        grasps = apply_workspace(grasps, depth_m, k, options, warnings)  # workspace_box, workspace="auto"
         if len(grasps) and options.collision_check:
             check = grasp_collisions(
                 cloud,
@@ -232,7 +202,17 @@ class AntipodalBaseline:
             "grasps": 1e3 * (end - sampled),
             "total": 1e3 * (end - start),
         }
-        return DetectionResult(grasps=grasps, options=options, model_id=self.model_id, timings_ms=timings)
+        grasps_base = (
+            grasps.transformed(options.extrinsics, options.base_frame_id) if options.extrinsics is not None else None
+        )
+        return DetectionResult(
+            grasps=grasps,
+            options=options,
+            model_id=self.model_id,
+            timings_ms=timings,
+            warnings=warnings,
+            grasps_base=grasps_base,
+        )
 
 
 def _voxel_seeds(

@@ -27,8 +27,10 @@ def test_bench_real_reports_the_model_beside_the_baseline(tmp_path: Path, capsys
     assert json.loads(capsys.readouterr().out) == report
     assert set(report["sets"]) == {"nvlabs_6dof_graspnet"}
     frames = report["frames"]
-    assert len(frames) == 10 and all(set(f["methods"]) == {"model", "baseline"} for f in frames)
-    for method in ("model", "baseline"):
+    methods = {"model", "model+auto", "baseline"}  # the default variants, the reference baseline
+    assert len(frames) == 10 and all(set(f["methods"]) == methods for f in frames)
+    assert report["options"]["model+auto"]["workspace"] == "auto" and report["options"]["model"]["workspace"] == "none"
+    for method in methods:
         total = report["total"][method]
         good = sum(f["methods"][method]["good_of_top_k"] for f in frames)
         assert total["top_k_good"] == good and total["top_k_share"] == pytest.approx(good / 30, abs=1e-4)

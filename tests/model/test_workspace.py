@@ -1,0 +1,110 @@
+"""Workspace options: ``workspace="auto"`` (the support surface) and the metric ROI box, on analytic scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from e3grasp_client.grasps import Grasps
+
+from model.detector import GraspDetector
+from model.postprocess import postprocess
+from model.types import CameraIntrinsics, DetectOptions, InputError
+from model.workspace import auto_workspace, fit_support_plane
+from tests.box_scene import look_down_pose, render_boxes, world_to_camera
+
+K = CameraIntrinsics(300.0, 300.0, 159.5, 119.5)
+SIZE = (320, 240)
+POSE = look_down_pose(0.6)  # the table top (world z = 0) is 0.6 m below the camera
+TABLE = (-0.5, -0.5, -0.4, 0.12, 0.5, 0.0)  # its edge at x = 0.12 m
+FLOOR = (-2.0, -2.0, -0.45, 2.0, 2.0, -0.4)
+ON_TABLE = (-0.08, -0.03, 0.0, -0.02, 0.03, 0.06)
+BEYOND_EDGE = (0.20, -0.03, -0.4, 0.26, 0.03, 0.03)  # stands on the floor, its top 3 cm above the table
+AT_BORDER = (-0.40, -0.03, 0.0, -0.25, 0.03, 0.05)  # on the table but leaves the image (u < 0)
+
+
+def top_down(x: float, y: float, z: float, score: float, width: float = 0.08) -> Grasps:
+    """A grasp approaching along world −z at world (x, y, z), closing along world x (camera frame)."""
+    world = np.stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], axis=1)
+    rotation = POSE[:3, :3].T @ world
+    t = world_to_camera(np.array([[x, y, z]]), POSE)
+    return Grasps([score], [width], t, rotation[None], depths=[0.02])
+
+
+@pytest.fixture(scope="module")
+def scene() -> np.ndarray:
+    depth, _ = render_boxes([FLOOR, TABLE, ON_TABLE, BEYOND_EDGE, AT_BORDER], POSE, K, SIZE)
+    return depth.astype(np.float32)
+
+
+def candidates() -> Grasps:
+    # Each 1 cm below its box's top, jaws 8 cm apart around a 6 cm box: free of collisions, not empty.
+    return Grasps.concatenate(
+        [top_down(-0.05, 0.0, 0.05, 0.9), top_down(0.23, 0.0, 0.02, 0.8), top_down(-0.31, 0.0, 0.04, 0.7, 0.18)]
+    )
+
+
+def test_the_support_plane_is_the_table_and_ends_at_its_edge(scene: np.ndarray) -> None:
+    plane = fit_support_plane(scene, K)
+    assert plane is not None
+    up = POSE[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    assert float(plane.normal @ up) > 0.999 and plane.offset == pytest.approx(0.6, abs=2e-3)
+    edge_points = world_to_camera(np.array([[0.10, 0.0, 0.0], [0.14, 0.0, 0.0], [0.20, 0.0, 0.0]]), POSE)
+    assert plane.inside_extent(edge_points).tolist() == [True, True, False]  # 3 cm margin past the edge
+
+
+def test_auto_keeps_grasps_on_the_table_and_drops_those_beyond_its_edge(scene: np.ndarray) -> None:
+    options = DetectOptions(max_width=0.2, workspace="none")
+    everything = postprocess(candidates(), scene, K, K, options)
+    assert everything.scores.tolist() == pytest.approx([0.9, 0.8, 0.7])  # all three are valid grasps
+    warnings: list[str] = []
+    kept = postprocess(candidates(), scene, K, K, options.with_updates(workspace="auto"), warnings=warnings)
+    # The box beyond the table's edge and the one leaving the image are not on the support surface.
+    assert kept.scores.tolist() == pytest.approx([0.9]) and warnings == []
+
+
+def test_auto_keeps_everything_and_warns_without_a_support_plane() -> None:
+    rng = np.random.default_rng(0)
+    clutter = rng.uniform(0.4, 1.0, size=(SIZE[1], SIZE[0])).astype(np.float32)  # no plane holds 15 %
+    assert auto_workspace(clutter, K) is None
+    warnings: list[str] = []
+    options = DetectOptions(collision_check=False, max_width=0.2, workspace="auto")
+    kept = postprocess(candidates(), clutter, K, K, options, warnings=warnings)
+    assert len(kept) == 3 and len(warnings) == 1 and "workspace auto" in warnings[0]
+
+
+def test_the_detector_reports_the_auto_warning() -> None:
+    detector = GraspDetector.random_init("tiny", input_size=(160, 96))
+    rgb = np.zeros((96, 160, 3), np.uint8)
+    depth = (np.random.default_rng(1).uniform(0.4, 1.0, (96, 160)) * 1000).astype(np.uint16)
+    k = {"fx": 150, "fy": 150, "cx": 80, "cy": 48}
+    plain = detector.detect(rgb, depth, k, 0.001, DetectOptions(workspace="none"))
+    auto = detector.detect(rgb, depth, k, 0.001, DetectOptions(workspace="auto"))
+    assert not any("workspace" in w for w in plain.warnings)
+    assert any("workspace auto" in w for w in auto.warnings)
+    assert auto.options.summary()["workspace"] == "auto"
+
+
+def test_workspace_box_in_the_camera_and_the_base_frame(scene: np.ndarray) -> None:
+    options = DetectOptions(max_width=0.2, workspace="none")
+    # Camera frame: x right; the first grasp is at x = -0.05 m, the second at 0.23 m, the third at -0.31 m.
+    box = (-0.1, -0.2, 0.0, 0.3, 0.2, 1.0)
+    kept = postprocess(candidates(), scene, K, K, options.with_updates(workspace_box=box))
+    assert kept.scores.tolist() == pytest.approx([0.9, 0.8])
+    # Base frame = the world of the scene (extrinsics are camera-to-base): only what is above the table top.
+    base_box = (-0.5, -0.5, 0.035, 0.5, 0.5, 0.5)
+    in_base = options.with_updates(workspace_box=base_box, workspace_box_frame="base", extrinsics=POSE)
+    assert postprocess(candidates(), scene, K, K, in_base).scores.tolist() == pytest.approx([0.9, 0.7])
+
+
+def test_workspace_options_are_validated() -> None:
+    with pytest.raises(InputError, match="options.workspace"):
+        DetectOptions(workspace="table")
+    with pytest.raises(InputError, match="options.rank"):
+        DetectOptions(rank="best")
+    with pytest.raises(InputError, match="options.workspace_box"):
+        DetectOptions(workspace_box=(0.0, 0.0, 0.0, 1.0, 1.0))
+    with pytest.raises(InputError, match="options.workspace_box"):
+        DetectOptions(workspace_box=(0.0, 0.0, 1.0, 1.0, 1.0, 0.5))
+    with pytest.raises(InputError, match="options.workspace_box_frame"):
+        DetectOptions(workspace_box=(0.0, 0.0, 0.0, 1.0, 1.0, 1.0), workspace_box_frame="base")
+    assert DetectOptions.from_mapping({"workspace_box": [0, 0, 0, 1, 1, 1]}).workspace_box == (0, 0, 0, 1, 1, 1)
