@@ -27,7 +27,7 @@ DEPTH_DTYPES: dict[int, str] = {
 }
 SCALAR_OPTIONS = (
     "max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width", "collision_check",
-    "base_frame_id",
+    "base_frame_id", "workspace", "workspace_box_frame", "rank",
 )  # fmt: skip
 RETRY_AFTER_KEY = "retry-after"
 FIELD_KEY = "e3grasp-field"
@@ -46,6 +46,13 @@ def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str,
         if len(msg.roi) != 4:
             raise InvalidInput("options.roi", f"needs 4 values (u_min, v_min, u_max, v_max), got {len(msg.roi)}")
         options["roi"] = tuple(msg.roi)
+    if msg.workspace_box:
+        if len(msg.workspace_box) != 6:
+            raise InvalidInput(
+                "options.workspace_box",
+                f"needs 6 values (x_min, y_min, z_min, x_max, y_max, z_max), got {len(msg.workspace_box)}",
+            )
+        options["workspace_box"] = tuple(msg.workspace_box)
     if msg.extrinsics:
         if len(msg.extrinsics) != 16:
             raise InvalidInput("options.extrinsics", f"needs 16 values (4x4 row-major), got {len(msg.extrinsics)}")

@@ -49,7 +49,7 @@ STREAM_METHOD = f"/{READINESS_SERVICE}/DetectStream"
 _ENCODING = {"raw": pb.ENCODING_RAW, "png": pb.ENCODING_PNG, "jpeg": pb.ENCODING_JPEG}
 _DTYPE = {"uint16": pb.DEPTH_DTYPE_UINT16, "float32": pb.DEPTH_DTYPE_FLOAT32}
 _SCALARS = {"max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width",
-            "collision_check", "base_frame_id", "track"}  # fmt: skip
+            "collision_check", "base_frame_id", "track", "workspace", "workspace_box_frame", "rank"}  # fmt: skip
 
 
 def _metadata(err: grpc.RpcError) -> dict[str, str]:
@@ -139,8 +139,8 @@ def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.
                 setattr(out, key, value)
             except (TypeError, ValueError) as err:
                 raise InvalidRequest(f"options.{key}: {err}", f"options.{key}") from None
-        elif key == "roi":
-            out.roi.extend(float(v) for v in value)
+        elif key in ("roi", "workspace_box"):
+            getattr(out, key).extend(float(v) for v in value)
         elif key == "extrinsics":
             out.extrinsics.extend(float(v) for v in np.asarray(value, dtype=np.float64).reshape(-1))
         else:

@@ -193,7 +193,10 @@ class GraspClient:
             workspace_mask, object_mask: optional (H, W) masks (non-zero = True) or PNG bytes.
             **options: detection options: ``top_k``/``max_grasps``, ``min_score``, ``nms_distance``,
                 ``nms_angle_deg``, ``min_width``, ``max_width``, ``collision_check``, ``roi``,
-                ``extrinsics`` (4×4 camera-to-base), ``base_frame_id``.
+                ``extrinsics`` (4×4 camera-to-base), ``base_frame_id``; ``workspace="auto"`` (only grasps on
+                things standing on the dominant support surface), ``workspace_box`` (x_min, y_min, z_min,
+                x_max, y_max, z_max in m) with ``workspace_box_frame`` ``"camera"`` or ``"base"``, and
+                ``rank="geometry"`` (network score combined with an antipodal contact score).
 
         Returns:
             :class:`DetectResult` (``.grasps``, ``.timings``, ``.warnings``, ``.model_id``).

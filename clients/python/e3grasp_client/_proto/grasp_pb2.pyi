@@ -49,7 +49,7 @@ class Mask(_message.Message):
     def __init__(self, data: _Optional[bytes] = ..., encoding: _Optional[_Union[Encoding, str]] = ...) -> None: ...
 
 class DetectOptions(_message.Message):
-    __slots__ = ("max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width", "collision_check", "roi", "extrinsics", "base_frame_id", "workspace_mask", "object_mask", "track")
+    __slots__ = ("max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_width", "max_width", "collision_check", "roi", "extrinsics", "base_frame_id", "workspace_mask", "object_mask", "workspace", "workspace_box", "workspace_box_frame", "rank", "track")
     MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
     MIN_SCORE_FIELD_NUMBER: _ClassVar[int]
     NMS_DISTANCE_FIELD_NUMBER: _ClassVar[int]
@@ -62,6 +62,10 @@ class DetectOptions(_message.Message):
     BASE_FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     WORKSPACE_MASK_FIELD_NUMBER: _ClassVar[int]
     OBJECT_MASK_FIELD_NUMBER: _ClassVar[int]
+    WORKSPACE_FIELD_NUMBER: _ClassVar[int]
+    WORKSPACE_BOX_FIELD_NUMBER: _ClassVar[int]
+    WORKSPACE_BOX_FRAME_FIELD_NUMBER: _ClassVar[int]
+    RANK_FIELD_NUMBER: _ClassVar[int]
     TRACK_FIELD_NUMBER: _ClassVar[int]
     max_grasps: int
     min_score: float
@@ -75,8 +79,12 @@ class DetectOptions(_message.Message):
     base_frame_id: str
     workspace_mask: Mask
     object_mask: Mask
+    workspace: str
+    workspace_box: _containers.RepeatedScalarFieldContainer[float]
+    workspace_box_frame: str
+    rank: str
     track: bool
-    def __init__(self, max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., collision_check: _Optional[bool] = ..., roi: _Optional[_Iterable[float]] = ..., extrinsics: _Optional[_Iterable[float]] = ..., base_frame_id: _Optional[str] = ..., workspace_mask: _Optional[_Union[Mask, _Mapping]] = ..., object_mask: _Optional[_Union[Mask, _Mapping]] = ..., track: _Optional[bool] = ...) -> None: ...
+    def __init__(self, max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., collision_check: _Optional[bool] = ..., roi: _Optional[_Iterable[float]] = ..., extrinsics: _Optional[_Iterable[float]] = ..., base_frame_id: _Optional[str] = ..., workspace_mask: _Optional[_Union[Mask, _Mapping]] = ..., object_mask: _Optional[_Union[Mask, _Mapping]] = ..., workspace: _Optional[str] = ..., workspace_box: _Optional[_Iterable[float]] = ..., workspace_box_frame: _Optional[str] = ..., rank: _Optional[str] = ..., track: _Optional[bool] = ...) -> None: ...
 
 class DetectRequest(_message.Message):
     __slots__ = ("request_id", "rgb", "rgb_encoding", "depth", "depth_encoding", "depth_dtype", "height", "width", "depth_scale", "intrinsics", "options", "frame_id", "stamp")
