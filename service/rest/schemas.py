@@ -22,7 +22,13 @@ class FrameMeta(BaseModel):
     depth_encoding: str = Field("auto", description="auto, raw or png (16-bit)")
     workspace_mask_encoding: str = Field("auto", description="auto, raw (uint8) or png")
     object_mask_encoding: str = Field("auto", description="auto, raw (uint8) or png")
-    options: dict[str, Any] = Field(default_factory=dict, description="detection options (see GET /v1/model)")
+    options: dict[str, Any] = Field(
+        default_factory=dict,
+        description="detection options (DetectOptions names: max_grasps, min_score, nms_distance, nms_angle_deg, "
+        "min_width, max_width, collision_check, roi, extrinsics, base_frame_id, workspace ('none' | 'auto'), "
+        "workspace_box [x_min, y_min, z_min, x_max, y_max, z_max] m, workspace_box_frame ('camera' | 'base'), "
+        "rank ('model' | 'geometry'))",
+    )
     request_id: str = Field("", description="echoed; assigned when empty")
     frame_id: str = Field("", description="camera frame name echoed in the result (default 'camera')")
     stamp: float = Field(0.0, description="capture time in seconds, echoed")
