@@ -97,16 +97,25 @@ def contact_scores(
     point_map = depth_to_points(depth, k.fx, k.fy, k.cx, k.cy)
     normal_map = estimate_normals(point_map, depth > 0)
     s = NORMAL_STRIDE
-    points, normals = point_map[::s, ::s].reshape(-1, 3), normal_map[::s, ::s].reshape(-1, 3)
-    usable = np.isfinite(normals).all(axis=1)
-    points, normals = points[usable], normals[usable]
+    points, normals = point_map[::s, ::s], normal_map[::s, ::s]
+    h, w = points.shape[:2]
+    fx, fy, cx, cy = k.fx / s, k.fy / s, k.cx / s, k.cy / s
     half_h = gripper.height / 2
     for i in range(n):
         rot, t = grasps.rotations[i], grasps.translations[i]
         half_w, reach = float(grasps.widths[i]) / 2, float(grasps.depths[i])
-        radius2 = max(reach, gripper.palm_depth) ** 2 + half_w**2 + half_h**2
-        near = np.flatnonzero(np.sum((points - t) ** 2, axis=1) <= radius2)
-        local = (points[near] - t) @ rot
+        radius = float(np.sqrt(max(reach, gripper.palm_depth) ** 2 + half_w**2 + half_h**2))
+        # Everything within the radius of t images inside this window (2x slack for off-axis rays).
+        pad = int(np.ceil(2.0 * radius * max(fx, fy) / max(t[2] - radius, 0.05)))
+        u, v = int(round(fx * t[0] / t[2] + cx)), int(round(fy * t[1] / t[2] + cy))
+        window = (
+            slice(max(v - pad, 0), max(min(v + pad + 1, h), 0)),
+            slice(max(u - pad, 0), max(min(u + pad + 1, w), 0)),
+        )
+        near_points, near_normals = points[window].reshape(-1, 3), normals[window].reshape(-1, 3)
+        usable = np.isfinite(near_normals).all(axis=1)
+        near_points, near_normals = near_points[usable], near_normals[usable]
+        local = (near_points - t) @ rot
         between = (
             (local[:, 0] > -gripper.palm_depth)
             & (local[:, 0] < reach)
@@ -116,7 +125,7 @@ def contact_scores(
         if np.count_nonzero(between) < 3:
             continue
         y = local[between, 1]
-        closing_component = normals[near][between] @ rot[:, 1]  # normal · closing axis
+        closing_component = near_normals[between] @ rot[:, 1]  # normal · closing axis
         left = y <= y.min() + CONTACT_BAND_M
         right = y >= y.max() - CONTACT_BAND_M
         # Outward normals: the −y contact's normal points to −y, the +y contact's to +y.
