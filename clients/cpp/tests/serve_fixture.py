@@ -67,6 +67,12 @@ def launch(state: Path, name: str, flags: list[str], env: dict[str, str]) -> dic
     return {"proc": proc, "grpc_port": grpc_port, "log": state / f"{name}.log"}
 
 
+class ServerExited(Exception):
+    def __init__(self, name: str, log: str) -> None:
+        super().__init__(f"e3grasp serve ({name}) exited early:\n{log}")
+        self.name = name
+
+
 def wait_ready(servers: dict[str, dict[str, object]], clients: dict[str, object]) -> None:
     deadline = time.monotonic() + START_TIMEOUT_S
     waiting = set(servers)
@@ -74,8 +80,7 @@ def wait_ready(servers: dict[str, dict[str, object]], clients: dict[str, object]
         for name in sorted(waiting):
             proc = servers[name]["proc"]
             if proc.poll() is not None:
-                log = Path(servers[name]["log"]).read_text()[-3000:]
-                raise SystemExit(f"e3grasp serve ({name}) exited early:\n{log}")
+                raise ServerExited(name, Path(servers[name]["log"]).read_text()[-3000:])
             if clients[name].is_ready(timeout_s=2.0):
                 waiting.discard(name)
         time.sleep(0.25)
@@ -116,31 +121,56 @@ def write_reference(client: object, path: Path) -> None:
     say(f"reference: {len(unary.grasps)} grasps (unary), {len(streamed.grasps)} (stream) from {SAMPLE}")
 
 
-def start(state: Path) -> None:
+def start_servers(
+    state: Path, servers: dict[str, dict[str, object]], specs: dict[str, tuple[list[str], dict[str, str]]], cert: Path
+) -> dict[str, object]:
+    """Waits for every server; one that exits early (a port taken in between?) is started once more."""
     from e3grasp_client import GraspGrpcClient
 
+    started = time.monotonic()
+    for attempt in (1, 2):
+        (state / "pids").write_text("\n".join(str(s["proc"].pid) for s in servers.values()) + "\n")
+        clients = {
+            "plain": GraspGrpcClient(f"127.0.0.1:{servers['plain']['grpc_port']}", timeout_s=60),
+            "secure": GraspGrpcClient(f"localhost:{servers['secure']['grpc_port']}", api_key=API_KEY,
+                                      root_certificates=cert.read_bytes()),
+        }  # fmt: skip
+        try:
+            wait_ready(servers, clients)
+            break
+        except ServerExited as exited:
+            for client in clients.values():
+                client.close()
+            if attempt == 2:
+                stop(state, quiet=True)
+                raise SystemExit(str(exited)) from None
+            # Free ports are picked before the server binds them, so another process can take one.
+            say(f"{exited}\nstarting {exited.name} once more on other ports")
+            servers[exited.name] = launch(state, exited.name, *specs[exited.name])
+    say(f"servers ready in {time.monotonic() - started:.1f} s")
+    return clients
+
+
+def start(state: Path) -> None:
     state.mkdir(parents=True, exist_ok=True)
     stop(state, quiet=True)  # a fixture left over from an interrupted run
     cert, key = make_certificate(state)
     plain_env = {k: v for k, v in os.environ.items() if k != "E3GRASP_API_KEY"}
     secure_env = {**plain_env, "E3GRASP_API_KEY": API_KEY}  # the key stays out of `ps`
-    servers = {
-        "plain": launch(state, "plain", [], plain_env),
-        "secure": launch(state, "secure", [
+    specs = {
+        "plain": ([], plain_env),
+        "secure": ([
             "--random-init", "--input-size", "160x96", "--tls-cert-file", str(cert), "--tls-key-file", str(key),
             "--debug-batch-delay-ms", str(SLOW_BATCH_MS), "--max-queue-size", "4",
         ], secure_env),
     }  # fmt: skip
-    (state / "pids").write_text("\n".join(str(s["proc"].pid) for s in servers.values()) + "\n")
-    clients = {
-        "plain": GraspGrpcClient(f"127.0.0.1:{servers['plain']['grpc_port']}", timeout_s=60),
-        "secure": GraspGrpcClient(f"localhost:{servers['secure']['grpc_port']}", api_key=API_KEY,
-                                  root_certificates=cert.read_bytes()),
-    }  # fmt: skip
-    started = time.monotonic()
-    wait_ready(servers, clients)
-    say(f"servers ready in {time.monotonic() - started:.1f} s")
-    write_reference(clients["plain"], state / "reference.txt")
+    servers = {name: launch(state, name, *spec) for name, spec in specs.items()}
+    try:
+        clients = start_servers(state, servers, specs, cert)
+        write_reference(clients["plain"], state / "reference.txt")
+    except BaseException:
+        stop(state, quiet=True)  # ctest may not run the cleanup fixture after a failed set-up
+        raise
     env_lines = {
         "plain_target": f"127.0.0.1:{servers['plain']['grpc_port']}",
         "secure_target": f"localhost:{servers['secure']['grpc_port']}",
