@@ -9,7 +9,7 @@ from e3grasp_client.grasps import Grasps
 from model.detector import GraspDetector
 from model.postprocess import postprocess
 from model.types import CameraIntrinsics, DetectOptions, InputError
-from model.workspace import auto_workspace, fit_support_plane
+from model.workspace import auto_workspace, base_up_in_camera, fit_support_plane
 from tests.box_scene import look_down_pose, render_boxes, world_to_camera
 
 K = CameraIntrinsics(300.0, 300.0, 159.5, 119.5)
@@ -108,3 +108,17 @@ def test_workspace_options_are_validated() -> None:
     with pytest.raises(InputError, match="options.workspace_box_frame"):
         DetectOptions(workspace_box=(0.0, 0.0, 0.0, 1.0, 1.0, 1.0), workspace_box_frame="base")
     assert DetectOptions.from_mapping({"workspace_box": [0, 0, 0, 1, 1, 1]}).workspace_box == (0, 0, 0, 1, 1, 1)
+
+
+def test_with_extrinsics_the_support_plane_faces_up_even_when_a_wall_is_bigger() -> None:
+    pose = look_down_pose(0.5, tilt_deg=60.0)  # 30° below the horizon, looking towards world +y
+    wall = (-2.0, 0.8, -0.5, 2.0, 0.85, 2.0)
+    table = (-0.25, 0.2, -0.5, 0.25, 0.75, 0.0)
+    depth, ids = render_boxes([wall, table], pose, K, SIZE)
+    assert np.count_nonzero(ids == 0) > np.count_nonzero(ids == 1)  # the wall fills more of the image
+    up_in_camera = pose[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    without = fit_support_plane(depth, K)
+    with_up = fit_support_plane(depth, K, up=base_up_in_camera(pose))
+    assert without is not None and abs(float(without.normal @ up_in_camera)) < 0.1  # the wall
+    assert with_up is not None and float(with_up.normal @ up_in_camera) > 0.999  # the table
+    assert with_up.offset == pytest.approx(0.5, abs=2e-3)
