@@ -23,10 +23,13 @@ The approach corridor (the wrist volume the gripper sweeps through on its way in
 graspnetAPI's evaluator; graspnet-baseline's model-free collision detector and HGGD add a 5 cm one
 behind the palm. :data:`GRASPNET_EVAL_GRIPPER` switches it off to reproduce the evaluator exactly.
 
-Speed: points are sorted once into columns along their two widest axes, so each grasp reads only
-the points in the square around its bounding sphere (a few contiguous slices), tests the thin
-|z_g| slab with one dot product and transforms the rest; vectorised numpy, no KD-tree dependency.
-500 grasps × 30 k points: 50 ms on one core (benchmarks/bench_gripper.py).
+Speed: :func:`grasp_collisions` checks all grasps at once. The cloud is sorted once into 2 cm columns
+along its two widest axes (by the third coordinate inside a column); each grasp's gripper box touches a
+few columns and, inside each, a short interval of the sorted coordinate, found by ``searchsorted``.
+Columns no grasp touches are dropped before voxelising. The (grasp, point) pairs are then tested in one
+batched numpy pass. 200 grasps against a 57 k-point cloud: about 2x faster than the per-grasp loop it
+replaced (:func:`_grasp_collisions_loop`, kept as the reference; identical verdicts and counts,
+``tests/model/test_postprocess_vectorised.py``).
 """
 
 from __future__ import annotations
@@ -107,27 +110,49 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
         voxel_size: voxel edge length (m), > 0.
 
     Returns:
-        (V, 3) float64 voxel centroids, V ≤ P, in no particular order.
+        (V, 3) float64 voxel centroids, V ≤ P, ordered by voxel key (x-major).
     """
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not voxel_size > 0:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     if len(pts) == 0:
         return pts.copy()
-    cells = np.floor((pts - pts.min(axis=0)) / voxel_size).astype(np.int64)
-    dims = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]  # one int64 per voxel
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1)
-    return sums / counts[:, None]
+    columns = np.ascontiguousarray(pts.T)
+    return _voxel_centroids(columns, voxel_size, columns.min(axis=1)).T
+
+
+def _voxel_centroids(columns: np.ndarray, voxel_size: float, origin: np.ndarray) -> np.ndarray:
+    """Voxel centroids of (3, P) coordinate rows on the grid anchored at ``origin``; (3, V), by voxel key.
+
+    Every subset of the points that holds whole voxels gives exactly those voxels' centroids (same sums
+    in the same order), which lets :func:`grasp_collisions` crop a cloud before voxelising it.
+    """
+    cells = np.floor((columns - origin[:, None]) / voxel_size).astype(np.int64)
+    dims = cells.max(axis=1) + 1
+    keys = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]  # one int64 per voxel
+    # A stable argsort instead of np.unique: clouds from depth images come in long sorted runs, which
+    # timsort merges faster than np.unique's quicksort; same voxels, same order, same sums.
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    group = np.empty(len(keys), dtype=np.int64)
+    group[0] = 0
+    np.cumsum(sorted_keys[1:] != sorted_keys[:-1], out=group[1:])
+    inverse = np.empty_like(group)
+    inverse[order] = group
+    counts = np.bincount(group)
+    sums = np.stack([np.bincount(inverse, weights=columns[k], minlength=len(counts)) for k in range(3)])
+    return sums / counts
 
 
 def _validated_points(points: np.ndarray) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"points must have shape (P, 3), got {pts.shape}")
+    finite = np.isfinite(pts)
+    if finite.all():  # the common case: no row copy
+        return pts
     # Invalid depth pixels back-project to NaN/inf in some pipelines: they are no obstacle.
-    return pts[np.all(np.isfinite(pts), axis=1)]
+    return pts[finite.all(axis=1)]
 
 
 def _validated_grasps(grasps: Grasps) -> None:
@@ -177,7 +202,7 @@ def _crop_slices(
     return points[order], starts, stops
 
 
-def grasp_collisions(
+def _grasp_collisions_loop(
     points: np.ndarray,
     grasps: Grasps,
     geometry: GripperGeometry = GripperGeometry(),
@@ -185,7 +210,9 @@ def grasp_collisions(
     voxel_size: float | None = None,
     collision_tolerance: int = 0,
 ) -> CollisionResult:
-    """Check every grasp's gripper boxes against a point cloud.
+    """Per-grasp reference of :func:`grasp_collisions` (one numpy pass per grasp; same arguments, same result).
+
+    Kept for tests and ``benchmarks/bench_gripper.py``: the batched check must give identical verdicts.
 
     Args:
         points: (P, 3) scene points in the grasps' frame (non-finite rows are ignored).
@@ -252,4 +279,206 @@ def grasp_collisions(
         behind = outer & (x > x_tail) & (x < x_palm)
         colliding[i] = np.count_nonzero(fingers | behind)
         between[i] = np.count_nonzero(along_fingers & (abs_y <= half_w))
+    return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)
+
+
+# The batched check sorts the cloud into columns of this many voxels (or of _COLUMN metres without voxels)
+# along two axes; each grasp reads one slice per column its box touches.
+_COLUMN_VOXELS = 4
+_COLUMN = 0.02
+_GROW = 1e-6
+
+
+@dataclass
+class _Boxes:
+    """The gripper volume of every grasp as one oriented box.
+
+    Attributes:
+        centres: (N, 3) box centres (world).
+        rotations: (N, 3, 3) grasp rotations; column k is local axis k in world coordinates.
+        half: (N, 3) local half-extents along x (approach), y (closing), z.
+        extents: (N, 3) half-extents of the box's world-axis-aligned bounding box.
+    """
+
+    centres: np.ndarray
+    rotations: np.ndarray
+    half: np.ndarray
+    extents: np.ndarray
+
+
+def _gripper_boxes(grasps: Grasps, geometry: GripperGeometry) -> _Boxes:
+    """x in (x_tail, max(depth, 0)), |y| < w/2 + finger_width, |z| < height/2 in each gripper frame."""
+    x_tail = -geometry.palm_depth - geometry.palm_thickness - geometry.approach_distance
+    rotations = np.asarray(grasps.rotations, dtype=np.float64)
+    x_front = np.maximum(np.asarray(grasps.depths, dtype=np.float64), 0.0)
+    widths = np.asarray(grasps.widths, dtype=np.float64)
+    half = np.stack(
+        [(x_front - x_tail) / 2, widths / 2 + geometry.finger_width, np.full(len(widths), geometry.height / 2)], 1
+    )
+    centres = np.asarray(grasps.translations, dtype=np.float64) + rotations[:, :, 0] * ((x_front + x_tail) / 2)[:, None]
+    # Grown by 1 µm: a superset of every box (the exact test follows), wide enough that float rounding
+    # can move no point, and no voxel centroid computed from a kept column, out of the columns it reads.
+    half = half + _GROW
+    extents = np.einsum("nij,nj->ni", np.abs(rotations), half) + _GROW
+    return _Boxes(centres, rotations, half, extents)
+
+
+def _column_slices(
+    boxes: _Boxes, origin: np.ndarray, cell: float, axes: tuple[int, int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (a, c) columns each box touches and a conservative interval along b inside each of them.
+
+    Columns are squares of side ``cell`` in the (a, c) plane anchored at ``origin``. Inside a column a
+    box point satisfies |u_k · (p − centre)| ≤ half_k for each local axis u_k; with a and c free inside
+    the square, that bounds b to an interval (the three slabs' intersection with the column's line,
+    widened by the square's half-size times |u_ka| + |u_kc|).
+
+    Returns:
+        (column index along a (N, Ka), along c (N, Kc), b low (N, Ka, Kc), b high, touched (N, Ka, Kc)).
+    """
+    a, b, c = axes
+    cen, ext = boxes.centres, boxes.extents
+    first_a = np.floor((cen[:, a] - ext[:, a] - origin[a]) / cell).astype(np.int64)
+    last_a = np.floor((cen[:, a] + ext[:, a] - origin[a]) / cell).astype(np.int64)
+    first_c = np.floor((cen[:, c] - ext[:, c] - origin[c]) / cell).astype(np.int64)
+    last_c = np.floor((cen[:, c] + ext[:, c] - origin[c]) / cell).astype(np.int64)
+    col_a = first_a[:, None] + np.arange(int((last_a - first_a).max()) + 1)
+    col_c = first_c[:, None] + np.arange(int((last_c - first_c).max()) + 1)
+    touched = (col_a <= last_a[:, None])[:, :, None] & (col_c <= last_c[:, None])[:, None, :]
+    da = origin[a] + (col_a + 0.5) * cell - cen[:, a, None]  # column centre − box centre
+    dc = origin[c] + (col_c + 0.5) * cell - cen[:, c, None]
+    rot = boxes.rotations.transpose(2, 0, 1)  # (3 local axes k, N, 3 world axes)
+    u_a, u_b, u_c = rot[:, :, a, None, None], rot[:, :, b, None, None], rot[:, :, c, None, None]
+    # A column's line parallel to slab k (u_kb ≈ 0) gets a huge interval, or one outside the AABB.
+    inv = 1.0 / np.where(np.abs(u_b) < 1e-12, 1e-12, u_b)
+    bound = (boxes.half.T[:, :, None, None] + (np.abs(u_a) + np.abs(u_c)) * (cell / 2) + _GROW) * np.abs(inv)
+    mid = -(u_a * da[None, :, :, None] + u_c * dc[None, :, None, :]) * inv  # (3, N, Ka, Kc)
+    lo = np.maximum(np.maximum(mid[0] - bound[0], mid[1] - bound[1]), mid[2] - bound[2])
+    hi = np.minimum(np.minimum(mid[0] + bound[0], mid[1] + bound[1]), mid[2] + bound[2])
+    lo = np.maximum(lo, -ext[:, b, None, None]) + cen[:, b, None, None]
+    hi = np.minimum(hi, ext[:, b, None, None]) + cen[:, b, None, None]
+    touched &= lo <= hi
+    return col_a, col_c, lo, hi, touched
+
+
+def _touched_columns(col_a: np.ndarray, col_c: np.ndarray, touched: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(shape) bool map of the columns any box touches."""
+    marks = np.zeros(shape, dtype=bool)
+    n, ka, kc = touched.shape
+    ia = np.broadcast_to(col_a[:, :, None], (n, ka, kc))[touched]
+    ic = np.broadcast_to(col_c[:, None, :], (n, ka, kc))[touched]
+    inside = (ia >= 0) & (ia < shape[0]) & (ic >= 0) & (ic < shape[1])
+    marks[ia[inside], ic[inside]] = True
+    return marks
+
+
+def grasp_collisions(
+    points: np.ndarray,
+    grasps: Grasps,
+    geometry: GripperGeometry = GripperGeometry(),
+    empty_threshold: int = 10,
+    voxel_size: float | None = None,
+    collision_tolerance: int = 0,
+) -> CollisionResult:
+    """Check every grasp's gripper boxes against a point cloud, all grasps at once.
+
+    The cloud is sorted once into columns along its two widest axes (then by the third coordinate); each
+    grasp reads one slice per column its gripper box touches, bounded by the box's extent inside that
+    column (:func:`_column_slices`). With ``voxel_size``, the columns no box touches are dropped before
+    voxelising (whole voxels, so the kept voxels' centroids are unchanged). All (grasp, point) pairs are
+    then transformed into their gripper frames in one batched numpy pass. Verdicts and counts equal
+    :func:`_grasp_collisions_loop`'s.
+
+    Args:
+        points: (P, 3) scene points in the grasps' frame (non-finite rows are ignored).
+        grasps: N grasps; uses ``rotations``, ``translations``, ``widths`` and ``depths``.
+        geometry: the gripper's box model (:data:`GRASPNET_EVAL_GRIPPER` for graspnetAPI's evaluator).
+        empty_threshold: a grasp with fewer points than this between the fingers is empty
+            (graspnetAPI: 10 points of its 8 mm-voxelised scene).
+        voxel_size: if given, voxel-average the points first (m); fewer points, faster, and counts
+            that do not depend on the sensor's point density.
+        collision_tolerance: a grasp collides when more than this many points are inside the gripper
+            (0 = any point, as graspnetAPI; a few points absorb sensor outliers on observed clouds).
+
+    Returns:
+        A :class:`CollisionResult` with one entry per grasp.
+
+    Example:
+        >>> import numpy as np
+        >>> g = Grasps([1.0], [0.06], [[0.0, 0.0, 0.5]], [np.eye(3)], depths=[0.03])
+        >>> r = grasp_collisions(np.zeros((0, 3)), g)
+        >>> bool(r.colliding[0]), bool(r.empty[0])
+        (False, True)
+    """
+    pts = _validated_points(points)
+    _validated_grasps(grasps)
+    if voxel_size is not None and not voxel_size > 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    n = len(grasps)
+    zeros = np.zeros(n, dtype=np.int64)
+    if n == 0 or len(pts) == 0:
+        return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
+
+    boxes = _gripper_boxes(grasps, geometry)
+    columns = np.ascontiguousarray(pts.T)
+    origin = columns.min(axis=1)
+    spread = columns.max(axis=1) - origin
+    a, b, c = (int(k) for k in np.argsort(-spread))
+    axes = (a, c, b)  # columns over the two widest axes, sorted along the narrowest inside a column
+    if voxel_size is not None:
+        cell = _COLUMN_VOXELS * voxel_size
+        # Columns are whole voxels: a point's column is its voxel index // _COLUMN_VOXELS.
+        vox_a = np.floor((columns[a] - origin[a]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
+        vox_c = np.floor((columns[b] - origin[b]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
+        slices = _column_slices(boxes, origin, cell, axes)
+        col_a, col_c, _, _, touched = slices
+        marks = _touched_columns(col_a, col_c, touched, (int(vox_a.max()) + 1, int(vox_c.max()) + 1))
+        kept = marks[vox_a, vox_c]
+        if not kept.any():
+            return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
+        columns = _voxel_centroids(columns[:, kept], voxel_size, origin)
+    else:
+        cell = _COLUMN
+        slices = _column_slices(boxes, origin, cell, axes)
+    index_a = np.floor((columns[a] - origin[a]) / cell).astype(np.int64)
+    index_c = np.floor((columns[b] - origin[b]) / cell).astype(np.int64)
+    col_a, col_c, lo, hi, touched = slices
+    # One sorted key: column (a, c) then the coordinate along the third axis; columns lie `stride` apart.
+    n_c = int(max(index_c.max(), col_c.max())) + 2
+    stride = float(spread[c] + 1.0)
+    key = (index_a * n_c + index_c) * stride + (columns[c] - origin[c])
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    sorted_pts = np.ascontiguousarray(columns[:, order].T)
+    which = np.nonzero(touched)  # grasp-major, so the pairs below come grouped by grasp
+    base = (col_a[which[0], which[1]] * n_c + col_c[which[0], which[2]]) * stride
+    starts = np.searchsorted(key, base + np.clip(lo[which] - origin[c], 0.0, stride - 0.5), side="left")
+    stops = np.searchsorted(key, base + np.clip(hi[which] - origin[c], -0.5, stride - 0.5), side="right")
+    lengths = np.maximum(stops - starts, 0)
+    per_grasp = np.bincount(which[0], weights=lengths, minlength=n).astype(np.int64)
+    total = int(per_grasp.sum())
+    if total == 0:
+        return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
+    # Flat point indices: each slice's start plus the running position inside its slice.
+    index = np.arange(total, dtype=np.int64) + np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+    grasp = np.repeat(np.arange(n, dtype=np.int64), per_grasp)
+
+    rotations = boxes.rotations
+    offsets = sorted_pts[index] - np.repeat(np.asarray(grasps.translations, dtype=np.float64), per_grasp, axis=0)
+    # Every box lies in the thin slab |z_g| < height / 2: test that first, then transform the rest.
+    in_slab = (
+        np.abs(np.einsum("pk,pk->p", offsets, np.repeat(rotations[:, :, 2], per_grasp, axis=0))) < geometry.height / 2
+    )
+    offsets, grasp = offsets[in_slab], grasp[in_slab]
+    x = np.einsum("pk,pk->p", offsets, np.ascontiguousarray(rotations[:, :, 0])[grasp])
+    abs_y = np.abs(np.einsum("pk,pk->p", offsets, np.ascontiguousarray(rotations[:, :, 1])[grasp]))
+    half_w = np.asarray(grasps.widths, dtype=np.float64)[grasp] / 2
+    x_palm = -geometry.palm_depth
+    x_tail = x_palm - geometry.palm_thickness - geometry.approach_distance
+    outer = abs_y < half_w + geometry.finger_width
+    along_fingers = (x > x_palm) & (x < np.asarray(grasps.depths, dtype=np.float64)[grasp])
+    fingers = outer & along_fingers & (abs_y > half_w)
+    behind = outer & (x > x_tail) & (x < x_palm)  # palm (x_back, x_palm) and approach corridor (x_tail, x_back]
+    colliding = np.bincount(grasp[fingers | behind], minlength=n).astype(np.int64)
+    between = np.bincount(grasp[along_fingers & (abs_y <= half_w)], minlength=n).astype(np.int64)
     return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)

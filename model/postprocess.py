@@ -13,7 +13,7 @@ import numpy as np
 from e3grasp_client.grasps import Grasps
 
 from model.antipodal import combine_scores, contact_scores
-from model.geometry import depth_to_points, project_points, rotation_angle_between
+from model.geometry import depth_to_points, project_points
 from model.gripper import GripperGeometry, grasp_collisions
 from model.types import CameraIntrinsics, DetectOptions, InputError
 from model.workspace import auto_workspace, base_up_in_camera, box_keep
@@ -35,7 +35,10 @@ WIDTH_SLACK = 0.01
 def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
     """Greedy grasp NMS: keep the best, drop neighbours closer than both thresholds.
 
-    Rotation distance is flip-aware (R and R·diag(1, −1, −1) are the same two-finger grasp).
+    Rotation distance is flip-aware (R and R·diag(1, −1, −1) are the same two-finger grasp). Vectorised:
+    the rotation traces come from two small matrix products, and the greedy pass is a fixed-point
+    iteration (grasp i is kept iff no kept better grasp suppresses it) that needs as many matrix-vector
+    rounds as the longest suppression chain, not one Python step per grasp.
 
     Args:
         grasps: candidates, any order.
@@ -51,14 +54,20 @@ def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
     order = np.argsort(-grasps.scores, kind="stable")
     t = grasps.translations[order]
     close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
-    similar = rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
-    suppress = close & similar
+    r = np.asarray(grasps.rotations, dtype=np.float64)[order]
+    # trace(Raᵀ Rb) = Σ_j col_j(Ra) · col_j(Rb); the finger flip negates columns 1 and 2.
+    cols = [np.ascontiguousarray(r[:, :, j]) for j in range(3)]
+    first = cols[0] @ cols[0].T
+    rest = cols[1] @ cols[1].T + cols[2] @ cols[2].T
+    # angle < θ  ⇔  (trace − 1) / 2 > cos θ, with the flip taking the larger trace.
+    similar = (np.maximum(first + rest, first - rest) - 1.0) / 2.0 > np.cos(np.deg2rad(angle_deg))
+    suppress = np.triu(close & similar, k=1).astype(np.float32)  # [j, i]: better j suppresses i
     keep = np.ones(n, dtype=bool)
-    for i in range(n):
-        if keep[i]:
-            later = suppress[i].copy()
-            later[: i + 1] = False
-            keep &= ~later
+    for _ in range(n):
+        updated = (keep.astype(np.float32) @ suppress) == 0
+        if np.array_equal(updated, keep):
+            break
+        keep = updated
     return order[keep]
 
 
