@@ -8,7 +8,7 @@
   and gRPC through its CLI and its Python API.
 
 Every command runs with a temporary directory as cwd and no PYTHONPATH, so nothing is imported from
-the tree. Marked slow (about 1.5 min on 2 cores, most of it unpacking torch); `make test` runs it.
+the tree. Marked slow (about 1.5 min on 2 busy cores, most of it unpacking torch); `make test` runs it.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -57,8 +56,7 @@ pytestmark = pytest.mark.slow
 
 
 def _env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    return {**env, "PYTHONDONTWRITEBYTECODE": "1"}
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
 
 
 def _run(cmd: list[str], cwd: Path, timeout_s: float = 600) -> str:
@@ -94,28 +92,28 @@ def dist(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def server_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+def server_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Clean venv: the runtime lock, then both wheels without resolving anything else; ``pip check``.
-    Removed afterwards (1.5 GB, mostly torch)."""
+
+    Left to pytest's tmp-dir retention (it keeps the last 3 runs): deleting its 1.6 GB here took 30 s
+    on the shared development disk.
+    """
     python = _clean_venv(tmp_path_factory.mktemp("server") / "venv")
-    try:
-        _pip(python, "install", "-q", "-r", str(REPO / "requirements" / "serve.txt"))
-        _pip(python, "install", "-q", "--no-deps", "--no-index", str(dist["server_wheel"]), str(dist["client_wheel"]))
-        _pip(python, "check")  # the lock satisfies every Requires-Dist of both wheels
-        yield python
-    finally:
-        shutil.rmtree(python.parents[1], ignore_errors=True)
+    # --no-compile: byte-compiling all of torch at install costs ~3x the CPU time of the install itself;
+    # the few modules the commands below import are compiled on first use instead.
+    _pip(python, "install", "-q", "--no-compile", "-r", str(REPO / "requirements" / "serve.txt"))
+    _pip(python, "install", "-q", "--no-deps", "--no-index", str(dist["server_wheel"]), str(dist["client_wheel"]))
+    _pip(python, "check")  # the lock satisfies every Requires-Dist of both wheels
+    return python
 
 
 @pytest.fixture(scope="module")
-def client_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+def client_venv(dist: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Clean venv with only the client wheel and its dependencies (at the locked versions)."""
     python = _clean_venv(tmp_path_factory.mktemp("client") / "venv")
-    try:
-        _pip(python, "install", "-q", str(dist["client_wheel"]), "-c", str(REPO / "requirements" / "dev.txt"))
-        yield python
-    finally:
-        shutil.rmtree(python.parents[1], ignore_errors=True)
+    lock = str(REPO / "requirements" / "dev.txt")
+    _pip(python, "install", "-q", "--no-compile", str(dist["client_wheel"]), "-c", lock)
+    return python
 
 
 @pytest.fixture(scope="module")
@@ -124,7 +122,7 @@ def wheel_server(server_venv: Path, tmp_path_factory: pytest.TempPathFactory) ->
     workdir = tmp_path_factory.mktemp("serve")
     http_port, grpc_port = _free_port(), _free_port()
     cmd = [str(server_venv.parent / "e3grasp"), "serve", "--host", "127.0.0.1", "--http-port", str(http_port)]
-    cmd += ["--grpc-port", str(grpc_port), "--max-batch-size", "1", "--num-threads", "1"]
+    cmd += ["--grpc-port", str(grpc_port), "--max-batch-size", "1", "--num-threads", "1", "--drain-timeout-s", "2"]
     log = (workdir / "serve.log").open("w+")
     proc = subprocess.Popen(cmd, cwd=workdir, env=_env(), stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{http_port}"
