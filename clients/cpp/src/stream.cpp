@@ -98,9 +98,19 @@ class StreamImpl final : public GraspStream, public grpc::ClientBidiReactor<grpc
   void cancel() override {
     {
       std::lock_guard<std::mutex> lock(mutex_);
-      cancelled_ = true;
+      // Without the hold, OnDone may have run and gRPC may have freed the call: nothing to cancel.
+      if (!hold_) return;
+      cancelled_ = closing_ = true;
+      ++cancelling_;  // keeps the hold (and so the call) until TryCancel has returned
     }
     context_.TryCancel();
+    bool release = false;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      --cancelling_;
+      release = take_hold_locked();
+    }
+    if (release) RemoveHold();
   }
 
   StreamStats stats() const override {
@@ -131,8 +141,27 @@ class StreamImpl final : public GraspStream, public grpc::ClientBidiReactor<grpc
     if (release) RemoveHold();
   }
 
+  void OnWritesDoneDone(bool /*ok*/) override {
+    bool release = false;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      writing_ = false;
+      release = take_hold_locked();
+    }
+    if (release) RemoveHold();
+  }
+
   void OnReadDone(bool ok) override {
-    if (!ok) return;  // the server closed its side; OnDone follows
+    if (!ok) {  // the server ended the stream (an error, or the answer to our half-close)
+      bool release = false;
+      {
+        std::lock_guard<std::mutex> lock(mutex_);
+        read_done_ = closing_ = true;  // write() now fails at once instead of queueing into a finished call
+        release = take_hold_locked();
+      }
+      if (release) RemoveHold();  // lets OnDone deliver the final status
+      return;
+    }
     e3grasp::v1::DetectResponse message;
     const bool parsed = parse_buffer(incoming_, &message);
     incoming_.Clear();
@@ -175,14 +204,17 @@ class StreamImpl final : public GraspStream, public grpc::ClientBidiReactor<grpc
   }
 
  private:
-  // Half-close once: when closing, nothing is being written and the call is still healthy.
+  // Half-close once: when closing, nothing is being written and the call is still going. Counts as a
+  // write in flight (OnWritesDoneDone ends it), so the hold stays until gRPC is done with it.
   bool take_writes_done_locked() {
-    if (!closing_ || writing_ || writes_done_sent_ || broken_ || cancelled_) return false;
-    return writes_done_sent_ = true;
+    if (!closing_ || writing_ || writes_done_sent_ || broken_ || cancelled_ || read_done_ || !hold_) return false;
+    writes_done_sent_ = writing_ = true;
+    return true;
   }
-  // Let OnDone happen once no write can start any more.
+  // Let OnDone happen once no write can start any more and the server has ended the call (until then
+  // the hold keeps the call alive, so cancel() may always call TryCancel while it holds).
   bool take_hold_locked() {
-    if (!closing_ || writing_ || !hold_) return false;
+    if (!closing_ || writing_ || !read_done_ || cancelling_ > 0 || !hold_) return false;
     hold_ = false;
     return true;
   }
@@ -210,6 +242,8 @@ class StreamImpl final : public GraspStream, public grpc::ClientBidiReactor<grpc
   bool broken_ = false;
   bool cancelled_ = false;
   bool hold_ = true;
+  bool read_done_ = false;
+  int cancelling_ = 0;
   bool done_ = false;
   Status final_;
 };

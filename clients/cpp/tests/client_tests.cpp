@@ -419,7 +419,8 @@ int test_server_down() {
   Collector collector;
   auto stream = client.stream(collector.callback());
   REQUIRE(stream.ok());
-  CHECK(stream.value()->write(s.frame).ok());  // queued; the failure shows at finish()
+  const Status first = stream.value()->write(s.frame);  // queued, or refused once the call has failed
+  CHECK_MSG(first.ok() || first.code() == StatusCode::kFailedPrecondition, "%s", first.to_string().c_str());
   const Status final_status = stream.value()->finish();
   std::printf("stream to a down server: %s\n", final_status.to_string().c_str());
   CHECK(final_status.code() == StatusCode::kUnavailable);
@@ -479,6 +480,20 @@ int test_secure() {
   REQUIRE(!refused.ok());
   std::printf("without the API key: %s\n", refused.status().to_string().c_str());
   CHECK(refused.status().code() == StatusCode::kUnauthenticated);
+
+  // A stream the server ends on its own: write() fails soon after, finish() tells why.
+  Collector collector;
+  auto stream = keyless.stream(collector.callback());
+  REQUIRE(stream.ok());
+  Status write_status;
+  for (int i = 0; i < 100 && write_status.ok(); ++i) {
+    write_status = stream.value()->write(s.frame);
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  CHECK_MSG(write_status.code() == StatusCode::kFailedPrecondition, "%s", write_status.to_string().c_str());
+  const Status ended = stream.value()->finish();
+  std::printf("stream without the API key: %s\n", ended.to_string().c_str());
+  CHECK(ended.code() == StatusCode::kUnauthenticated);
 
   e3grasp::ClientOptions wrong_ca;
   wrong_ca.api_key = env("api_key");
