@@ -36,3 +36,18 @@ def real_frames() -> list[Path]:
     if not dirs:
         pytest.fail(f"real sample frames not found at {REAL_DATA}")
     return dirs
+
+
+@pytest.fixture(autouse=True)
+def _restore_flush_denormal():
+    """Undo ``torch.set_flush_denormal(True)`` (the detector sets it for speed) after each test.
+
+    Left on, it leaks into later tests in the same process: hypothesis then refuses to draw subnormal
+    floats ("we can't represent subnormal floats") in the fuzz tests.
+    """
+    yield
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_flush_denormal(False)
