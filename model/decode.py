@@ -69,25 +69,36 @@ def decode_grasps(
     heat = outputs["center_heat"].float()[..., None].clamp(0, 1)
     score = torch.sqrt(top_prob * heat)
     valid = outputs["center_valid"][..., None].expand_as(score)
-    results = []
-    g_all, b_all = torch.from_numpy(gammas), torch.from_numpy(betas)
-    for i in range(score.shape[0]):
-        keep = valid[i].reshape(-1).cpu()
-        idx = top_idx[i].reshape(-1).cpu()[keep]
-        rot = angles_to_rotation(
-            theta[i].reshape(-1).cpu()[keep].double().numpy(), g_all[idx].numpy(), b_all[idx].numpy()
+    # All frames at once: flatten (B, K, M) → rows, keep the valid ones, split per frame at the end.
+    keep = valid.reshape(valid.shape[0], -1).cpu().numpy()
+    counts = keep.sum(axis=1)
+    keep_flat = keep.reshape(-1)
+    idx = top_idx.reshape(-1).cpu().numpy()[keep_flat]
+    rot = angles_to_rotation(
+        theta.reshape(-1).cpu().double().numpy()[keep_flat],
+        gammas[idx].astype(np.float64),
+        betas[idx].astype(np.float64),
+    )
+    # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
+    position = jaw_line.reshape(-1, 3).cpu().double().numpy()[keep_flat] - config.gripper.grasp_depth * rot[:, :, 0]
+    scores = score.reshape(-1).cpu().double().numpy()[keep_flat]
+    widths = width.reshape(-1).cpu().double().numpy()[keep_flat]
+    bounds = np.cumsum(counts)[:-1]
+    return [
+        Grasps(
+            scores=s_i,
+            widths=w_i,
+            translations=p_i,
+            rotations=r_i,
+            heights=config.gripper.finger_height,
+            depths=config.gripper.grasp_depth,
+            frame_id=frame_id,
         )
-        # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
-        position = jaw_line[i].reshape(-1, 3).cpu()[keep].double().numpy() - config.gripper.grasp_depth * rot[:, :, 0]
-        results.append(
-            Grasps(
-                scores=score[i].reshape(-1).cpu()[keep].double().numpy(),
-                widths=width[i].reshape(-1).cpu()[keep].double().numpy(),
-                translations=position,
-                rotations=rot,
-                heights=config.gripper.finger_height,
-                depths=config.gripper.grasp_depth,
-                frame_id=frame_id,
-            )
+        for s_i, w_i, p_i, r_i in zip(
+            np.split(scores, bounds),
+            np.split(widths, bounds),
+            np.split(position, bounds),
+            np.split(rot, bounds),
+            strict=True,
         )
-    return results
+    ]

@@ -8,14 +8,23 @@ every region in its own grasp-aligned frame (u axis = closing direction).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+
+# Above this many valid points per frame the (M, M) distance matrix would cost more memory than it saves.
+_MAX_MATRIX_POINTS = 1024
 
 
 def farthest_point_sample(
     points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None
 ) -> torch.Tensor:
     """Pick ``k`` mutually far points per batch element.
+
+    Only the valid points take part: they are gathered (in their original order) into a (B, M, M)
+    squared-distance matrix, computed once, so each of the k greedy picks is a row lookup, a minimum and
+    an argmax over M ≤ N values, in numpy, batched over the frames. Same picks as the textbook loop over
+    all N points (:func:`_farthest_point_sample_loop`).
 
     Args:
         points: (B, N, 3) candidate positions.
@@ -27,6 +36,39 @@ def farthest_point_sample(
         (B, k) long indices. Where fewer than k valid points exist, the last picks repeat earlier ones;
         callers compare with ``valid.sum(1)`` to know how many are distinct.
     """
+    b, n, _ = points.shape
+    if n == 0 or k == 0:
+        return torch.zeros(b, k, dtype=torch.long, device=points.device)
+    counts = valid.sum(1)
+    m = max(int(counts.max()), 1)
+    if m > _MAX_MATRIX_POINTS:  # a flat heatmap makes every cell a peak: keep the memory linear
+        return _farthest_point_sample_loop(points, valid, k, scores)
+    # Valid points first, each frame's in their original order (ties of argmax resolve the same way).
+    member = torch.argsort((~valid).to(torch.uint8), dim=1, stable=True)[:, :m]
+    chosen = points.gather(1, member[..., None].expand(-1, -1, points.shape[-1]))
+    # Same expression as the loop's per-pick distance, so the same float32 values.
+    dist_matrix = ((chosen[:, None, :, :] - chosen[:, :, None, :]) ** 2).sum(-1).cpu().numpy()
+    inside = (torch.arange(m, device=points.device)[None] < counts[:, None]).cpu().numpy()
+    big = np.finfo(dist_matrix.dtype).max
+    if scores is not None:
+        first_score = np.where(inside, scores.gather(1, member).cpu().numpy(), -big)
+        current = first_score.argmax(axis=1)
+    else:
+        current = np.zeros(b, dtype=np.int64)
+    dist = np.where(inside, big, np.float32(-1.0)).astype(dist_matrix.dtype)
+    rows = np.arange(b)
+    picks = np.empty((b, k), dtype=np.int64)
+    for i in range(k):  # greedy: each pick depends on the previous one
+        picks[:, i] = current
+        dist = np.where(inside, np.minimum(dist, dist_matrix[rows, current]), dist)
+        current = dist.argmax(axis=1)
+    return member.gather(1, torch.from_numpy(picks).to(member.device))
+
+
+def _farthest_point_sample_loop(
+    points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Reference of :func:`farthest_point_sample`: the loop over all N points it replaced (tests only)."""
     b, n, _ = points.shape
     idx = torch.zeros(b, k, dtype=torch.long, device=points.device)
     if n == 0:
