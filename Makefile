@@ -92,3 +92,15 @@ cpp:
 
 test-cpp: $(STAMP)
 	sh clients/cpp/ci.sh test $(abspath $(BIN))/python
+
+# ---------------------------------------------------------------- container image (docker/, issue 17)
+# `make image` builds docker/Dockerfile as e3grasp:cpu on a locally bootstrapped Debian base (apt-installing
+# docker.io / debootstrap and starting dockerd when missing, stopping it afterwards; scripts/image.sh);
+# `make test-image` then runs the container checks of tests/deploy/test_image.py. Both print SKIPPED and
+# succeed only where no Docker engine can be installed or started.
+.PHONY: image test-image
+image: $(STAMP)
+	bash scripts/image.sh build $(abspath $(BIN))/python
+
+test-image: $(STAMP)
+	bash scripts/image.sh test $(abspath $(BIN))/python

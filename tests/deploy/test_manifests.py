@@ -59,13 +59,16 @@ def test_hadolint_catches_a_bad_dockerfile(tmp_path: Path) -> None:
 @pytest.mark.parametrize("dockerfile", ["Dockerfile", "Dockerfile.cuda"])
 def test_image_is_multistage_non_root_with_client_healthcheck(dockerfile: str) -> None:
     text = (DOCKER / dockerfile).read_text()
+    # the base is a build argument (`ARG BASE_IMAGE=python:3.11-slim-bookworm`): check its default
+    args = dict(line[4:].split("=", 1) for line in text.splitlines() if line.startswith("ARG ") and "=" in line)
     froms = [line for line in text.splitlines() if line.startswith("FROM ")]
+    froms = [line.replace("${BASE_IMAGE}", args.get("BASE_IMAGE", "${BASE_IMAGE}")) for line in froms]
     assert len(froms) >= 2 and all("slim" in line for line in froms)
     runtime = text.split("AS runtime", 1)[1]
     assert "USER 10001" in runtime and "useradd" in runtime
     health = [line for line in runtime.splitlines() if "HEALTHCHECK" in line or 'CMD ["e3grasp-client"' in line]
     assert any("e3grasp-client" in line and "probe" in line for line in health)
-    assert 'ENTRYPOINT ["e3grasp", "serve"]' in runtime
+    assert 'ENTRYPOINT ["/usr/bin/tini", "--", "e3grasp", "serve"]' in runtime  # tini as PID 1 forwards SIGTERM
     # the build context keeps out the venv, data and tests
     ignore = (DOCKER / f"{dockerfile}.dockerignore").read_text().splitlines()
     assert ignore[ignore.index("**")] == "**" and "!model/" in ignore and "!tests/" not in ignore
