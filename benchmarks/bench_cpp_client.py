@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from e3grasp_client import GraspGrpcClient, RetryPolicy
 from e3grasp_client._grpc import build_payload
-from e3grasp_client._wire import encode_request
+from e3grasp_client.wire import encode_request
 
 from benchmarks.bench_service import FloorProcess, PingPongStream, ServeProcess
 from benchmarks.frames import tabletop_frame

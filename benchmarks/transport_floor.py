@@ -25,12 +25,10 @@ import grpc
 import numpy as np
 import uvicorn
 from e3grasp_client._proto import grasp_pb2 as pb
-from e3grasp_client._wire import DetectPayload, decode_request
 from e3grasp_client.grasps import Grasps
+from e3grasp_client.wire import DetectPayload, decode_request, grasps_to_proto
 from fastapi import FastAPI, Request
 from fastapi.responses import Response
-
-from service.grpc.convert import grasps_to_proto
 
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 

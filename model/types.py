@@ -1,7 +1,9 @@
 """Request and result types of the in-process detector (the API ``service/`` builds on).
 
 Everything here is plain Python / numpy so that the service can validate and build requests without
-touching torch. Validation raises :class:`InputError`, whose ``field`` names the offending input.
+touching torch. Validation raises :class:`InputError`, whose ``field`` names the offending input. ``CameraIntrinsics``
+and ``InputError`` are the client package's (:mod:`e3grasp_client.camera`), re-exported here: one
+intrinsics parser for the model, the service and the client.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
+from e3grasp_client.camera import CameraIntrinsics, InputError
 from e3grasp_client.grasps import Grasps
 
 __all__ = [
@@ -33,15 +36,6 @@ MIN_DEPTH_SCALE = 1e-6
 MAX_DEPTH_SCALE = 1.0
 
 
-class InputError(ValueError):
-    """Invalid detector input; ``field`` names the request field at fault (e.g. ``"intrinsics.fx"``)."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
-
-
 def _finite_positive(name: str, value: Any) -> float:
     try:
         number = float(value)
@@ -60,55 +54,6 @@ def _finite(name: str, value: Any) -> float:
     if not math.isfinite(number):
         raise InputError(name, f"must be finite, got {number}")
     return number
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels (u = column, v = row, origin top-left)."""
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "fx", _finite_positive("intrinsics.fx", self.fx))
-        object.__setattr__(self, "fy", _finite_positive("intrinsics.fy", self.fy))
-        object.__setattr__(self, "cx", _finite("intrinsics.cx", self.cx))
-        object.__setattr__(self, "cy", _finite("intrinsics.cy", self.cy))
-
-    @classmethod
-    def from_any(cls, value: Any) -> CameraIntrinsics:
-        """Accept ``CameraIntrinsics``, a mapping with fx, fy, cx, cy (or ``K``), or a 3×3 matrix."""
-        if isinstance(value, CameraIntrinsics):
-            return value
-        if value is None:
-            raise InputError("intrinsics", "required")
-        if isinstance(value, Mapping):
-            if "K" in value and "fx" not in value:
-                return cls.from_any(value["K"])
-            missing = [k for k in ("fx", "fy", "cx", "cy") if k not in value]
-            if missing:
-                raise InputError(f"intrinsics.{missing[0]}", "required")
-            return cls(value["fx"], value["fy"], value["cx"], value["cy"])
-        try:
-            k = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError("intrinsics", "must be a mapping with fx, fy, cx, cy or a 3x3 matrix") from None
-        if k.shape != (3, 3):
-            raise InputError("intrinsics", f"matrix must be 3x3, got shape {k.shape}")
-        return cls(k[0, 0], k[1, 1], k[0, 2], k[1, 2])
-
-    def scaled(self, sx: float, sy: float) -> CameraIntrinsics:
-        """Intrinsics of the image resized by (sx, sy) (pixel-centre convention, as cv2.resize).
-
-        Pixel centres map as u' + 0.5 = sx · (u + 0.5), so cx' = sx · (cx + 0.5) − 0.5.
-        """
-        return CameraIntrinsics(self.fx * sx, self.fy * sy, sx * (self.cx + 0.5) - 0.5, sy * (self.cy + 0.5) - 0.5)
-
-    def as_matrix(self) -> np.ndarray:
-        """The 3×3 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)

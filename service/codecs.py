@@ -11,7 +11,7 @@ import struct
 
 import cv2
 import numpy as np
-from e3grasp_client._wire import Buffer
+from e3grasp_client.wire import Buffer
 
 from service.errors import InvalidInput, PayloadTooLarge
 

@@ -114,7 +114,9 @@ class ServiceSettings(BaseSettings):
     @property
     def readiness_service(self) -> str:
         """The grpc.health.v1 service name that reports readiness ("" reports liveness)."""
-        return "e3grasp.v1.GraspDetection"
+        from e3grasp_client.wire import SERVICE_NAME  # protobuf loads only when gRPC asks
+
+        return SERVICE_NAME
 
 
 def build_parser() -> argparse.ArgumentParser:

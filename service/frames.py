@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from e3grasp_client._wire import Buffer
+from e3grasp_client.wire import Buffer
 
 from model.types import CameraIntrinsics, DetectOptions, FrameRequest, InputError
 from service.codecs import decode_depth, decode_mask, decode_rgb, sniff

@@ -5,9 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import grpc
-from e3grasp_client._proto import grasp_pb2 as pb
-from e3grasp_client._wire import Buffer, DetectPayload
-from e3grasp_client.grasps import Grasps
+from e3grasp_client.wire import Buffer, DetectPayload, grasps_to_proto, pb
 from google.protobuf import json_format, struct_pb2
 
 from service.core import DetectOutcome
@@ -68,7 +66,7 @@ def options_from_proto(msg: pb.DetectOptions) -> tuple[dict[str, Any], dict[str,
 def frame_from_proto(request: DetectPayload) -> RawFrame:
     """A ``RawFrame`` from a decoded DetectRequest (no pixel work: decoding happens in the service).
 
-    ``request`` comes from ``e3grasp_client._wire.decode_request``: the pixels are views of the
+    ``request`` comes from ``e3grasp_client.wire.decode_request``: the pixels are views of the
     received buffer, every other field is in ``request.header``.
     """
     req = request.header
@@ -95,26 +93,6 @@ def frame_from_proto(request: DetectPayload) -> RawFrame:
         frame_id=req.frame_id,
         stamp=req.stamp,
     )
-
-
-def grasps_to_proto(grasps: Grasps) -> list[pb.Grasp]:
-    """One ``Grasp`` message per grasp (quaternion x, y, z, w; ``track_id``/``age`` 0 = untracked, not sent)."""
-    quats = grasps.as_quaternions()
-    track_ids, ages = grasps.track_ids.tolist(), grasps.ages.tolist()
-    return [
-        pb.Grasp(
-            score=float(grasps.scores[i]),
-            width=float(grasps.widths[i]),
-            height=float(grasps.heights[i]),
-            depth=float(grasps.depths[i]),
-            position=pb.Vec3(x=t[0], y=t[1], z=t[2]),
-            orientation=pb.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
-            object_id=int(grasps.object_ids[i]),
-            track_id=track_ids[i],
-            age=ages[i],
-        )
-        for i, (t, q) in enumerate(zip(grasps.translations.tolist(), quats.tolist(), strict=True))
-    ]
 
 
 def to_struct(values: dict[str, Any]) -> struct_pb2.Struct:

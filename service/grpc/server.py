@@ -7,6 +7,7 @@ readiness (SERVING after warm-up, NOT_SERVING while warming up or draining), as 
 from __future__ import annotations
 
 import grpc
+from e3grasp_client.wire import SERVICE_NAME
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 
@@ -15,7 +16,7 @@ from service.core import GraspService
 from service.grpc.servicer import GraspDetectionServicer, add_servicer
 from service.security import grpc_interceptors, grpc_server_credentials
 
-READINESS_SERVICE = "e3grasp.v1.GraspDetection"
+READINESS_SERVICE = SERVICE_NAME
 
 
 class GrpcServer:

@@ -8,9 +8,7 @@ from collections.abc import AsyncIterator
 from typing import Any, cast
 
 import grpc
-from e3grasp_client._proto import grasp_pb2 as pb
-from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
-from e3grasp_client._wire import DetectPayload, decode_request
+from e3grasp_client.wire import SERVICE_NAME, DetectPayload, decode_request, pb, pb_grpc
 
 from service.core import GraspService
 from service.errors import ServiceError
@@ -148,9 +146,8 @@ def add_servicer(servicer: GraspDetectionServicer, server: grpc.aio.Server) -> N
             response_serializer=pb.ModelInfo.SerializeToString,
         ),
     }
-    name = pb.DESCRIPTOR.services_by_name["GraspDetection"].full_name
-    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(name, handlers),))
-    server.add_registered_method_handlers(name, handlers)
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),))
+    server.add_registered_method_handlers(SERVICE_NAME, handlers)
 
 
 def _jsonable(value: object) -> object:

@@ -1,4 +1,4 @@
-"""The zero-copy DetectRequest codec (``e3grasp_client._wire``) against protobuf's own encoder and parser."""
+"""The zero-copy DetectRequest codec (``e3grasp_client.wire``) against protobuf's own encoder and parser."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from e3grasp_client._grpc import build_payload
 from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._rest import CHUNK_BYTES, RequestBody
-from e3grasp_client._wire import MAX_WALKED_RECORDS, DetectPayload, decode_request, encode_request
+from e3grasp_client.wire import MAX_WALKED_RECORDS, DetectPayload, decode_request, encode_request
 from google.protobuf.message import DecodeError
 
 K = {"fx": 300.0, "fy": 301.0, "cx": 80.0, "cy": 60.0}

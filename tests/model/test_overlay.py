@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from e3grasp_client import overlay as core
+from e3grasp_client import png
 from e3grasp_client.grasps import Grasps
 
 from model.cli_detect import main as detect_main
@@ -147,9 +148,9 @@ def test_numpy_png_reader_matches_opencv_for_every_row_filter(png_filter: str) -
     for image, expected in ((rgb[..., ::-1], rgb), (rgb[..., 0], np.repeat(rgb[..., :1], 3, axis=2))):
         ok, data = cv2.imencode(".png", np.ascontiguousarray(image), [cv2.IMWRITE_PNG_FILTER, flag])
         assert ok
-        np.testing.assert_array_equal(core._decode_png_8bit(data.tobytes()), expected)
+        np.testing.assert_array_equal(png._decode_png_8bit(data.tobytes()), expected)
     with pytest.raises(ValueError, match="^rgb"):
-        core._decode_png_8bit(b"\x89PNG\r\n\x1a\n broken")
+        png._decode_png_8bit(b"\x89PNG\r\n\x1a\n broken")
 
 
 def test_write_overlay_from_png_bytes(tmp_path: Path) -> None:

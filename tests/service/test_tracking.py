@@ -32,13 +32,12 @@ import numpy as np
 import pytest
 from conftest import REPO, Served, free_port
 from e3grasp_client import Frame, GraspClient, GraspGrpcClient, Grasps, InvalidRequest
-from e3grasp_client._grpc import STREAM_METHOD, build_payload, grasps_from_proto, result_from_proto
+from e3grasp_client._grpc import STREAM_METHOD, build_payload, result_from_proto
 from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._result import DetectResult
-from e3grasp_client._wire import decode_request, encode_request
+from e3grasp_client.wire import decode_request, encode_request, grasps_from_proto, grasps_to_proto
 from scipy.spatial.transform import Rotation, Slerp
 
-from service.grpc.convert import grasps_to_proto
 from service.tracking import (
     GraspTracker,
     StreamTracking,

@@ -5,7 +5,6 @@ Checks run before anything is sent, so a wrong shape or dtype fails fast with ``
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from e3grasp_client._errors import InvalidRequest
+from e3grasp_client.camera import CameraIntrinsics, InputError
 
 ImageLike = Any  # np.ndarray, or bytes holding a PNG / JPEG file
 OPTION_ALIASES = {"top_k": "max_grasps"}
@@ -116,31 +116,15 @@ def encode_mask(mask: Any, name: str) -> Part:
 
 
 def normalize_intrinsics(intrinsics: Any) -> dict[str, float]:
-    """{fx, fy, cx, cy} from a mapping (fx.. or K) or a 3×3 matrix; checks values are finite, f > 0."""
-    if intrinsics is None:
-        raise InvalidRequest("intrinsics are required (fx, fy, cx, cy or a 3x3 K)", "intrinsics")
-    if isinstance(intrinsics, Mapping):
-        if "fx" not in intrinsics and "K" in intrinsics:
-            return normalize_intrinsics(intrinsics["K"])
-        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in intrinsics]
-        if missing:
-            raise InvalidRequest(f"intrinsics.{missing[0]} is required", f"intrinsics.{missing[0]}")
-        values = {k: intrinsics[k] for k in ("fx", "fy", "cx", "cy")}
-    else:
-        k = np.asarray(intrinsics, dtype=np.float64)
-        if k.shape != (3, 3):
-            raise InvalidRequest(f"intrinsics matrix must be 3x3, got {k.shape}", "intrinsics")
-        values = {"fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2], "cy": k[1, 2]}
-    out = {}
-    for key, value in values.items():
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            raise InvalidRequest(f"intrinsics.{key} must be a number, got {value!r}", f"intrinsics.{key}") from None
-        if not math.isfinite(number) or (key in ("fx", "fy") and number <= 0):
-            raise InvalidRequest(f"intrinsics.{key} must be finite (and > 0 for focal lengths)", f"intrinsics.{key}")
-        out[key] = number
-    return out
+    """{fx, fy, cx, cy} as the wire carries them, read by :meth:`CameraIntrinsics.from_any`.
+
+    Raises:
+        InvalidRequest: the intrinsics are missing or malformed (``field`` names the value at fault).
+    """
+    try:
+        return CameraIntrinsics.from_any(intrinsics).as_dict()
+    except InputError as err:
+        raise InvalidRequest(str(err), err.field) from None
 
 
 def normalize_options(options: Mapping[str, Any]) -> dict[str, Any]:

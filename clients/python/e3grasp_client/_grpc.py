@@ -35,15 +35,12 @@ from e3grasp_client._frames import (
     normalize_intrinsics,
     normalize_options,
 )
-from e3grasp_client._proto import grasp_pb2 as pb
-from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy, call_with_retry
-from e3grasp_client._wire import DetectPayload, encode_request
-from e3grasp_client.grasps import Grasps
+from e3grasp_client.wire import SERVICE_NAME, DetectPayload, encode_request, grasps_from_proto, pb, pb_grpc
 
 CLIENT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
-READINESS_SERVICE = "e3grasp.v1.GraspDetection"
+READINESS_SERVICE = SERVICE_NAME
 DETECT_METHOD = f"/{READINESS_SERVICE}/Detect"
 STREAM_METHOD = f"/{READINESS_SERVICE}/DetectStream"
 _ENCODING = {"raw": pb.ENCODING_RAW, "png": pb.ENCODING_PNG, "jpeg": pb.ENCODING_JPEG}
@@ -92,25 +89,6 @@ def _stream_error(error: pb.Error) -> E3GraspError:
     if error.code == "RESOURCE_EXHAUSTED" and error.field:
         return PayloadTooLarge(error.message)
     return kinds.get(error.code, ServerError)(error.message)
-
-
-def grasps_from_proto(items: Iterable[pb.Grasp], frame_id: str) -> Grasps:
-    """``Grasps`` from ``Grasp`` messages, with ``track_ids``/``ages`` (0 when the stream is untracked)."""
-    items = list(items)
-    if not items:
-        return Grasps.empty(frame_id)
-    return Grasps.from_quaternions(
-        [g.score for g in items],
-        [g.width for g in items],
-        [(g.position.x, g.position.y, g.position.z) for g in items],
-        [(g.orientation.x, g.orientation.y, g.orientation.z, g.orientation.w) for g in items],
-        heights=[g.height for g in items],
-        depths=[g.depth for g in items],
-        object_ids=[g.object_id for g in items],
-        frame_id=frame_id,
-        track_ids=[g.track_id for g in items],
-        ages=[g.age for g in items],
-    )
 
 
 def result_from_proto(msg: pb.DetectResponse) -> DetectResult:
@@ -252,7 +230,7 @@ class GraspGrpcClient:
             grpc.intercept_channel(self._raw_channel, ApiKeyInterceptor(api_key)) if api_key else self._raw_channel
         )
         self._stub = pb_grpc.GraspDetectionStub(self._channel)
-        # Detect and DetectStream with the zero-copy request encoder (_wire); GetModelInfo uses the stub.
+        # Detect and DetectStream with the zero-copy request encoder (wire); GetModelInfo uses the stub.
         self._detect_rpc = self._channel.unary_unary(
             DETECT_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
         )

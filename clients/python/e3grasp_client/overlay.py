@@ -1,8 +1,9 @@
 """Draw grasps on an RGB image: gripper outlines coloured by score, rank labels, optional heatmap.
 
 The one drawing implementation of the project: ``model.overlay``, the REST overlay route, the demo page
-and both CLIs call it. It depends on numpy only (cv2 is used for PNG encoding when it is installed,
-else the standard library's zlib), so a robot controller can render overlays without torch or OpenCV.
+and both CLIs call it. It depends on numpy only (:mod:`e3grasp_client.png` encodes with cv2 when it is
+installed, else with the standard library's zlib), so a robot controller can render overlays without
+torch or OpenCV.
 
 Geometry follows the GraspNet box gripper (DESIGN.md §3): in the gripper frame x = approach,
 y = closing, z = height; the two fingers run from the palm, ``PALM_BACK`` = 2 cm behind the grasp point
@@ -20,14 +21,13 @@ Example:
 
 from __future__ import annotations
 
-import struct
-import zlib
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from e3grasp_client.camera import CameraIntrinsics
 from e3grasp_client.grasps import Grasps
+from e3grasp_client.png import decode_image, encode_png
 
 __all__ = [
     "PALM_BACK",
@@ -72,27 +72,6 @@ _DIGITS = {
 }
 
 
-def _intrinsics(value: Any) -> tuple[float, float, float, float]:
-    """fx, fy, cx, cy from a mapping, an object with those attributes, or a 3×3 matrix K."""
-    if isinstance(value, Mapping):
-        if "K" in value and "fx" not in value:
-            return _intrinsics(value["K"])
-        try:
-            fx, fy, cx, cy = (float(value[k]) for k in ("fx", "fy", "cx", "cy"))
-        except KeyError as err:
-            raise ValueError(f"intrinsics.{err.args[0]}: required") from None
-    elif all(hasattr(value, k) for k in ("fx", "fy", "cx", "cy")):
-        fx, fy, cx, cy = (float(getattr(value, k)) for k in ("fx", "fy", "cx", "cy"))
-    else:
-        k = np.asarray(value, dtype=np.float64)
-        if k.shape != (3, 3):
-            raise ValueError(f"intrinsics: need fx, fy, cx, cy or a 3x3 matrix, got {type(value).__name__}")
-        fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0 and fy > 0):
-        raise ValueError(f"intrinsics: fx, fy must be finite and > 0, got fx={fx}, fy={fy}")
-    return fx, fy, cx, cy
-
-
 def gripper_segments(grasps: Grasps, palm_back: float = PALM_BACK, stem_length: float = STEM_LENGTH) -> np.ndarray:
     """3-D line segments of each gripper outline, in the grasps' frame.
 
@@ -133,7 +112,8 @@ def project_points(points: np.ndarray, intrinsics: Any) -> tuple[np.ndarray, np.
     Returns:
         (..., 2) pixel coordinates (u, v) and a (...) bool mask of points in front of the camera.
     """
-    fx, fy, cx, cy = _intrinsics(intrinsics)
+    k = CameraIntrinsics.from_any(intrinsics)
+    fx, fy, cx, cy = k.fx, k.fy, k.cx, k.cy
     p = np.asarray(points, dtype=np.float64)
     z = p[..., 2]
     valid = z > MIN_Z
@@ -325,133 +305,6 @@ def draw_grasps(
             if -margin <= cu < w + margin and -margin <= cv < h + margin:
                 _draw_label(out, str(rank + 1), cu + 3 * thickness, cv + 3 * thickness, colors[rank])
     return out
-
-
-def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
-
-
-def encode_png(rgb: np.ndarray, compression: int = 1, backend: str = "auto") -> bytes:
-    """Encode an (H, W, 3) uint8 RGB image as PNG bytes.
-
-    Args:
-        rgb: the image.
-        compression: zlib level 0–9. The default 1 is the measured sweet spot for photos: at 640×480
-            cv2 level 1 took 49 ms (482 kB) vs 230 ms (450 kB) at level 6.
-        backend: ``"auto"`` (cv2 when installed, else zlib), ``"cv2"`` or ``"zlib"``.
-    """
-    image = np.ascontiguousarray(rgb)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError(f"rgb: must be an (H, W, 3) uint8 array, got shape {image.shape} dtype {image.dtype}")
-    if backend not in ("auto", "cv2", "zlib"):
-        raise ValueError(f"backend: must be auto, cv2 or zlib, got {backend!r}")
-    cv2: Any = None
-    if backend != "zlib":
-        try:
-            import cv2
-        except ImportError:
-            if backend == "cv2":
-                raise
-    if cv2 is not None:
-        ok, data = cv2.imencode(".png", image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, compression])
-        if ok:
-            return data.tobytes()
-    h, w = image.shape[:2]
-    raw = np.concatenate([np.zeros((h, 1), np.uint8), image.reshape(h, w * 3)], axis=1).tobytes()  # filter 0
-    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + _png_chunk(b"IHDR", header)
-        + _png_chunk(b"IDAT", zlib.compress(raw, compression))
-        + _png_chunk(b"IEND", b"")
-    )
-
-
-def _unfilter_row(kind: int, row: bytearray, prior: bytes | bytearray, bpp: int) -> None:
-    """Undo one PNG scanline filter in place (RFC 2083 §6); Average and Paeth need the left neighbour."""
-    n = len(row)
-    if kind == 1:
-        for x in range(bpp, n):
-            row[x] = (row[x] + row[x - bpp]) & 0xFF
-    elif kind == 2:
-        for x in range(n):
-            row[x] = (row[x] + prior[x]) & 0xFF
-    elif kind == 3:
-        for x in range(n):
-            left = row[x - bpp] if x >= bpp else 0
-            row[x] = (row[x] + ((left + prior[x]) >> 1)) & 0xFF
-    elif kind == 4:
-        for x in range(n):
-            a = row[x - bpp] if x >= bpp else 0
-            b = prior[x]
-            c = prior[x - bpp] if x >= bpp else 0
-            p = a + b - c
-            pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-            row[x] = (row[x] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 0xFF
-    elif kind != 0:
-        raise ValueError(f"rgb: PNG row filter {kind} is not valid")
-
-
-def _decode_png_8bit(data: bytes) -> np.ndarray:
-    """Minimal decoder for 8-bit, non-interlaced grey/RGB/RGBA PNGs (the fallback when cv2 is absent)."""
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError("rgb: not a PNG file")
-    pos, header, idat = 8, b"", []
-    while pos + 8 <= len(data):
-        (length,), kind = struct.unpack(">I", data[pos : pos + 4]), data[pos + 4 : pos + 8]
-        chunk = data[pos + 8 : pos + 8 + length]
-        pos += 12 + length
-        if kind == b"IHDR":
-            header = chunk
-        elif kind == b"IDAT":
-            idat.append(chunk)
-        elif kind == b"IEND":
-            break
-    if len(header) != 13:
-        raise ValueError("rgb: PNG without a valid IHDR chunk")
-    width, height, bit_depth, color_type, _, _, interlace = struct.unpack(">IIBBBBB", header)
-    channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(color_type)
-    if bit_depth != 8 or channels is None or interlace:
-        raise ValueError(
-            "rgb: without OpenCV only 8-bit non-interlaced PNGs can be read; install opencv-python-headless"
-        )
-    stride = width * channels
-    try:
-        raw = zlib.decompress(b"".join(idat))
-    except zlib.error as err:
-        raise ValueError(f"rgb: corrupt PNG data: {err}") from None
-    if len(raw) != height * (stride + 1):
-        raise ValueError("rgb: PNG data does not match its header")
-    pixels = bytearray(height * stride)
-    prior: bytes | bytearray = bytes(stride)
-    for y in range(height):
-        start = y * (stride + 1)
-        row = bytearray(raw[start + 1 : start + 1 + stride])
-        _unfilter_row(raw[start], row, prior, channels)
-        pixels[y * stride : (y + 1) * stride] = row
-        prior = row
-    image = np.frombuffer(bytes(pixels), np.uint8).reshape(height, width, channels)
-    if channels in (1, 2):
-        return np.repeat(image[..., :1], 3, axis=2)
-    return image[..., :3].copy()
-
-
-def decode_image(data: bytes) -> np.ndarray:
-    """PNG/JPEG bytes → (H, W, 3) uint8 RGB.
-
-    Uses cv2 when installed, else a pure-Python reader for 8-bit PNGs (slow, seconds at 640×480, but it
-    keeps the client free of compiled image libraries).
-    """
-    try:
-        import cv2
-    except ImportError:
-        if data[:3] == b"\xff\xd8\xff":
-            raise ValueError("rgb: reading JPEG needs opencv-python-headless") from None
-        return _decode_png_8bit(data)
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError("rgb: not a readable PNG/JPEG image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def write_overlay(

@@ -1,4 +1,9 @@
-"""``DetectRequest`` on the wire with its two pixel fields kept as views, not copies.
+"""The wire contract's Python face: proto ↔ ``Grasps`` both ways, the service name, zero-copy requests.
+
+The service and the client both convert here (``grasps_to_proto`` / ``grasps_from_proto``), so the two
+ends cannot drift; ``pb`` / ``pb_grpc`` are the generated modules and ``SERVICE_NAME`` is read from the
+proto's descriptor, not written out. The rest of this module keeps a ``DetectRequest``'s two pixel
+fields as views, not copies:
 
 A 1280x720 RGB-D frame is 4.6 MB, and protobuf's Python API copies ``bytes`` fields at every step:
 ``tobytes()``, assignment into the message, ``SerializeToString()`` on the client; parsing and each
@@ -18,13 +23,30 @@ generated code.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from google.protobuf.message import DecodeError
 
 from e3grasp_client._proto import grasp_pb2 as pb
+from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
+from e3grasp_client.grasps import Grasps
+
+__all__ = [
+    "SERVICE_NAME",
+    "Buffer",
+    "DetectPayload",
+    "decode_request",
+    "encode_request",
+    "grasps_from_proto",
+    "grasps_to_proto",
+    "pb",
+    "pb_grpc",
+]
 
 Buffer = bytes | bytearray | memoryview
+# "e3grasp.v1.GraspDetection": the gRPC service, also the readiness name of grpc.health.v1.
+SERVICE_NAME: str = pb.DESCRIPTOR.services_by_name["GraspDetection"].full_name
 
 RGB_FIELD = pb.DetectRequest.DESCRIPTOR.fields_by_name["rgb"].number
 DEPTH_FIELD = pb.DetectRequest.DESCRIPTOR.fields_by_name["depth"].number
@@ -142,3 +164,42 @@ def _parse_whole(data: bytes) -> DetectPayload:
     message.ClearField("rgb")
     message.ClearField("depth")
     return DetectPayload(message, rgb, depth)
+
+
+def grasps_to_proto(grasps: Grasps) -> list[pb.Grasp]:
+    """One ``Grasp`` message per grasp (quaternion x, y, z, w; ``track_id``/``age`` 0 = untracked, not sent)."""
+    quats = grasps.as_quaternions()
+    track_ids, ages = grasps.track_ids.tolist(), grasps.ages.tolist()
+    return [
+        pb.Grasp(
+            score=float(grasps.scores[i]),
+            width=float(grasps.widths[i]),
+            height=float(grasps.heights[i]),
+            depth=float(grasps.depths[i]),
+            position=pb.Vec3(x=t[0], y=t[1], z=t[2]),
+            orientation=pb.Quaternion(x=q[0], y=q[1], z=q[2], w=q[3]),
+            object_id=int(grasps.object_ids[i]),
+            track_id=track_ids[i],
+            age=ages[i],
+        )
+        for i, (t, q) in enumerate(zip(grasps.translations.tolist(), quats.tolist(), strict=True))
+    ]
+
+
+def grasps_from_proto(items: Iterable[pb.Grasp], frame_id: str) -> Grasps:
+    """``Grasps`` from ``Grasp`` messages, with ``track_ids``/``ages`` (0 when the stream is untracked)."""
+    items = list(items)
+    if not items:
+        return Grasps.empty(frame_id)
+    return Grasps.from_quaternions(
+        [g.score for g in items],
+        [g.width for g in items],
+        [(g.position.x, g.position.y, g.position.z) for g in items],
+        [(g.orientation.x, g.orientation.y, g.orientation.z, g.orientation.w) for g in items],
+        heights=[g.height for g in items],
+        depths=[g.depth for g in items],
+        object_ids=[g.object_id for g in items],
+        frame_id=frame_id,
+        track_ids=[g.track_id for g in items],
+        ages=[g.age for g in items],
+    )
