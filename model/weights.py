@@ -39,6 +39,9 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+FLOAT16_SAFE = 60000.0  # float16 overflows to Inf above 65504
+
+
 def save_weights(
     model: E3GNet, path: str | Path, card: dict[str, Any] | None = None, half: bool = False
 ) -> dict[str, Any]:
@@ -48,7 +51,9 @@ def save_weights(
         model: the network; reparameterised models are stored as such (``card["reparameterized"]``).
         path: destination ``.safetensors`` file.
         card: extra model-card fields (training data, metrics, date ...).
-        half: store floating tensors as float16 (loading casts back to float32).
+        half: store floating tensors as float16 (loading casts back to float32); a tensor with values
+            beyond float16's range (e.g. BatchNorm running variances behind a fine-tuned fused encoder)
+            stays float32 rather than turning into Inf.
 
     Returns:
         The full model card written.
@@ -58,7 +63,7 @@ def save_weights(
     tensors = {}
     for name, tensor in model.state_dict().items():
         t = tensor.detach().cpu().contiguous()
-        if half and t.is_floating_point():
+        if half and t.is_floating_point() and (t.numel() == 0 or float(t.abs().max()) < FLOAT16_SAFE):
             t = t.half()
         tensors[name] = t
     full_card = {
