@@ -45,7 +45,7 @@ docker_cli() {
     if [ -x /usr/bin/docker ]; then echo /usr/bin/docker; else command -v docker || true; fi
 }
 
-iptables_digest() { { iptables-save 2>/dev/null; ip6tables-save 2>/dev/null; } | grep -v '^#' | sha256sum; }
+iptables_digest() { { iptables-save 2>/dev/null || true; ip6tables-save 2>/dev/null || true; } | sed '/^#/d' | sha256sum; }
 
 cleanup() {
     local rc=$?
