@@ -2,13 +2,22 @@
 
 Protocol (DESIGN §6): a 1280×720 frame resized to the network input (default 640×360), batch 1 and
 batch N, ``--threads`` torch threads (default 2), median of ``--runs`` runs after ``--warmup`` runs.
+
+``--precision fp32|bf16|int8`` selects the dense pass's precision (``model/precision.py``).
+``--sweep`` prints the cost table of the model card in one JSON object: total p50 against the input
+size and the number of regions, throughput against the batch size, peak RSS, the cold start of
+``e3grasp serve`` to ``/readyz``, and, with ``--ap-data``, AP at each input size.
+``--ab`` times the replaced per-candidate post-processing and FPS loops against the batched ones,
+interleaved in the same process, on the benchmark frame (issue 13's A/B).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
+import resource
 import statistics
 import time
 from typing import Any
@@ -17,6 +26,7 @@ import torch
 from torch import nn
 
 from benchmarks.frames import tabletop_frame
+from model.decode import decode_grasps
 from model.detector import GraspDetector
 from model.preprocess import build_input
 from model.types import FrameRequest
@@ -53,13 +63,38 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(round(q / 100 * (len(ordered) - 1))))]
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
-    torch.set_num_threads(args.threads)
-    width, height = (int(v) for v in args.size.lower().split("x"))
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x360"`` → (640, 360)."""
+    width, height = (int(v) for v in text.lower().split("x"))
+    return width, height
+
+
+def build_detector(args: argparse.Namespace, size: str | None = None, regions: int | None = None) -> GraspDetector:
+    """The benchmarked detector: weights or random init, input size, precision and region count."""
+    from model.precision import apply_precision
+
+    width, height = parse_size(size or args.size)
     if args.weights:
         detector = GraspDetector.from_weights(args.weights, input_size=(width, height))
     else:
         detector = GraspDetector.random_init(args.variant, input_size=(width, height))
+    regions = regions or getattr(args, "regions", None)
+    if regions:
+        config = detector.config
+        config = dataclasses.replace(config, region=dataclasses.replace(config.region, inference_regions=int(regions)))
+        detector.model.config = detector.config = config
+    return apply_precision(
+        detector,
+        getattr(args, "precision", "fp32"),
+        cache_dir=getattr(args, "precision_cache", None),
+        data_root=getattr(args, "calibration_data", None),
+    )
+
+
+def run(args: argparse.Namespace, detector: GraspDetector | None = None) -> dict[str, Any]:
+    torch.set_num_threads(args.threads)
+    width, height = parse_size(args.size)
+    detector = detector or build_detector(args)
     rgb, depth, k = tabletop_frame(1280, 720)
     frames = [FrameRequest(rgb, depth, k, 0.001) for _ in range(args.batch)]
     for _ in range(args.warmup):
@@ -92,6 +127,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "input_size": [width, height],
         "source_frame": [1280, 720],
         "batch": args.batch,
+        "precision": getattr(args, "precision", "fp32"),
+        "regions": detector.config.region.inference_regions,
         "threads": args.threads,
         "runs": args.runs,
         "gmacs_per_frame": round(macs / 1e9, 3),
@@ -105,7 +142,166 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         out[f"{key}_ms_p50"] = round(statistics.median(values), 2)
         out[f"{key}_ms_p90"] = round(percentile(values, 90), 2)
     out["per_frame_total_ms_p50"] = round(out["total_ms_p50"] / args.batch, 2)
+    out["frames_per_s"] = round(1000.0 * args.batch / out["total_ms_p50"], 1)
+    out["post_share_of_total"] = round(out["postprocess_ms_p50"] / out["total_ms_p50"], 3)
+    out["total_over_dense"] = round(out["total_ms_p50"] / (out["dense_network_ms_p50"] * args.batch), 2)
+    out["peak_rss_mb"] = peak_rss_mb()
     return out
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size so far (MB)."""
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
+def cold_start(args: argparse.Namespace, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Seconds from starting ``e3grasp serve`` to ``/readyz`` answering 200, and the server's peak RSS."""
+    from benchmarks.bench_service import LoopbackProcess
+
+    argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1", "--num-threads", str(args.threads)]
+    argv += ["--log-level", "warning", "--precision", getattr(args, "precision", "fp32")]
+    argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
+    argv += ["--input-size", args.size]
+    t0 = time.perf_counter()
+    server = LoopbackProcess(argv)
+    try:
+        server.wait_ready(timeout_s)
+        ready_s = time.perf_counter() - t0
+        status = open(f"/proc/{server.proc.pid}/status").read() if platform.system() == "Linux" else ""
+        hwm = [line for line in status.splitlines() if line.startswith("VmHWM:")]
+        rss = round(int(hwm[0].split()[1]) / 1024, 1) if hwm else None
+    finally:
+        server.stop()
+    return {"serve_to_ready_s": round(ready_s, 2), "server_peak_rss_mb": rss}
+
+
+def average_precision(args: argparse.Namespace, detector: GraspDetector) -> dict[str, Any]:
+    """AP (×100) of ``detector`` on the ``--ap-split`` scenes of ``--ap-data`` (training/evaluate.py)."""
+    from training.dataset import GraspNetLayout
+    from training.evaluate import evaluate_method
+
+    layout = GraspNetLayout(args.ap_data)
+    scenes = layout.scene_ids(args.ap_split)[: args.ap_scenes]
+    summary = evaluate_method(layout, detector, scenes, args.ap_views).to_dict()
+    return {
+        "AP": summary.get("AP"),
+        "AP0.8": summary.get("AP0.8"),
+        "AP0.4": summary.get("AP0.4"),
+        "scenes": len(scenes),
+        "views_per_scene": args.ap_views,
+        "split": args.ap_split,
+    }
+
+
+def sweep(args: argparse.Namespace) -> dict[str, Any]:
+    """The model card's cost table (see the module docstring)."""
+    base = vars(args).copy()
+    table: dict[str, Any] = {"benchmark": "model-sweep", "precision": args.precision, "threads": args.threads}
+
+    def one(**changes: Any) -> dict[str, Any]:
+        ns = argparse.Namespace(**{**base, **changes})
+        detector = build_detector(ns, regions=changes.get("regions"))
+        result = run(ns, detector)
+        keep = ("total_ms_p50", "total_ms_p90", "dense_network_ms_p50", "network_ms_p50", "postprocess_ms_p50")
+        row = {k: result[k] for k in keep} | {"frames_per_s": result["frames_per_s"]}
+        if changes.get("ap") and args.ap_data:
+            row["ap"] = average_precision(ns, detector)
+        return row
+
+    table["by_input_size"] = {size: one(size=size, ap=True) for size in args.sweep_sizes.split(",")}
+    table["by_regions"] = {str(r): one(regions=int(r)) for r in args.sweep_regions.split(",")}
+    table["by_batch"] = {str(b): one(batch=int(b)) for b in args.sweep_batches.split(",")}
+    table["peak_rss_mb"] = peak_rss_mb()
+    table["cold_start"] = cold_start(args)
+    table["torch_version"] = torch.__version__
+    return table
+
+
+def ab(args: argparse.Namespace) -> dict[str, Any]:
+    """Replaced loops vs batched code, interleaved: post-processing (collision + NMS) and FPS."""
+    import numpy as np
+
+    from model import postprocess as pp
+    from model import proposals
+    from model.gripper import _grasp_collisions_loop, grasp_collisions
+    from model.preprocess import collate, prepare_frame
+    from model.region_sampling import _farthest_point_sample_loop, farthest_point_sample
+    from model.types import DetectOptions
+
+    torch.set_num_threads(args.threads)
+    detector = build_detector(args)
+    rgb, depth, k = tabletop_frame(1280, 720)
+    prep = prepare_frame(FrameRequest(rgb, depth, k, 0.001), detector.config.input)
+    batch = collate([prep], detector.device)
+    with torch.inference_mode():
+        outputs = detector.model(batch["rgb"], batch["depth"], batch["intrinsics"])
+        candidates = decode_grasps(outputs, batch["intrinsics"].cpu(), detector.config)[0]
+        x = build_input(batch["rgb"], batch["depth"], batch["intrinsics"], detector.config.input)
+        dense = detector.model.forward_dense(x)
+
+    def post() -> None:
+        pp.postprocess(candidates, prep.cloud_depth_m, prep.cloud_intrinsics, prep.source_intrinsics,
+                       DetectOptions(), detector.gripper, detector.config.gripper.width_margin)  # fmt: skip
+
+    def propose() -> None:
+        with torch.inference_mode():
+            detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
+
+    variants = {
+        "post_loop": (post, [(pp, "grasp_collisions", _grasp_collisions_loop), (pp, "grasp_nms", _nms_loop)]),
+        "post_batched": (post, [(pp, "grasp_collisions", grasp_collisions), (pp, "grasp_nms", pp.grasp_nms)]),
+        "propose_loop": (propose, [(proposals, "farthest_point_sample", _farthest_point_sample_loop)]),
+        "propose_batched": (propose, [(proposals, "farthest_point_sample", farthest_point_sample)]),
+    }
+    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (proposals, "farthest_point_sample")]
+    saved = {(m.__name__, name): getattr(m, name) for m, name in originals}
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    try:
+        for _ in range(args.warmup + args.runs):
+            for name, (fn, patches) in variants.items():
+                for module, attr, value in patches:
+                    setattr(module, attr, value)
+                t0 = time.perf_counter()
+                fn()
+                times[name].append((time.perf_counter() - t0) * 1000)
+    finally:
+        for (module_name, attr), value in saved.items():
+            setattr(pp if module_name == pp.__name__ else proposals, attr, value)
+    p50 = {name: round(float(np.median(v[args.warmup :])), 3) for name, v in times.items()}
+    return {
+        "benchmark": "model-ab",
+        "input_size": list(parse_size(args.size)),
+        "candidates": len(candidates),
+        "threads": args.threads,
+        "runs": args.runs,
+        "ms_p50": p50,
+        "post_speedup": round(p50["post_loop"] / p50["post_batched"], 2),
+        "propose_speedup": round(p50["propose_loop"] / p50["propose_batched"], 2),
+    }
+
+
+def _nms_loop(grasps: Any, distance: float, angle_deg: float) -> Any:
+    """The per-grasp greedy NMS loop that ``model.postprocess.grasp_nms`` replaced (for ``--ab``)."""
+    import numpy as np
+
+    from model.geometry import rotation_angle_between
+
+    n = len(grasps)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-grasps.scores, kind="stable")
+    t = grasps.translations[order]
+    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
+    suppress = close & (
+        rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
+    )
+    keep = np.ones(n, dtype=bool)
+    for i in range(n):
+        if keep[i]:
+            later = suppress[i].copy()
+            later[: i + 1] = False
+            keep &= ~later
+    return order[keep]
 
 
 def add_common_args(p: argparse.ArgumentParser) -> None:
@@ -119,17 +315,46 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup", type=int, default=5)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``e3grasp bench model`` flags."""
+    from model.precision import PRECISIONS
+
     p = argparse.ArgumentParser(prog="e3grasp bench model", description=__doc__)
     add_common_args(p)
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip
     p.add_argument("--onnx-dir", default=None, help="with --backend onnx: reuse (or write) the exported graphs here")
-    args = p.parse_args(argv)
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32", help="dense-pass precision (model/precision.py)")
+    p.add_argument("--precision-cache", default=None, help="int8: folder that caches the quantised graph")
+    p.add_argument("--calibration-data", default=None, help="int8: dataset root whose train split calibrates")
+    p.add_argument("--regions", type=int, default=None, help="region centres per frame (default: the model's)")
+    p.add_argument("--sweep", action="store_true", help="print the model card's cost table instead")
+    p.add_argument("--sweep-sizes", default="320x180,480x270,640x360")
+    p.add_argument("--sweep-regions", default="32,64,128")
+    p.add_argument("--sweep-batches", default="1,2,4,8")
+    p.add_argument("--ap-data", default=None, help="with --sweep: dataset root for AP at each input size")
+    p.add_argument("--ap-split", default="seen")
+    p.add_argument("--ap-scenes", type=int, default=20)
+    p.add_argument("--ap-views", type=int, default=2)
+    p.add_argument("--cold-start", action="store_true", help="also time e3grasp serve to /readyz")
+    p.add_argument("--ab", action="store_true", help="replaced loops vs batched code, interleaved")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     if args.backend == "onnx":
         from benchmarks.bench_onnx import main as bench_onnx_main
 
         return bench_onnx_main(argv)
-    print(json.dumps(run(args), indent=2))
+    if args.sweep:
+        out = sweep(args)
+    elif args.ab:
+        out = ab(args)
+    else:
+        out = run(args)
+        if args.cold_start:
+            out["cold_start"] = cold_start(args)
+    print(json.dumps(out, indent=2))
     return 0

@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from model.precision import PRECISIONS, PrecisionError
 from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
 from model.weights import WeightsError
 
@@ -86,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", default="s0", help="encoder variant with --random-init")
     p.add_argument("--input-size", default=None, help="network input WxH (default: the model's)")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="dense-pass precision (model/precision.py): bf16 on AMX/AVX-512 BF16 CPUs, int8 via onnxruntime",
+    )
+    p.add_argument("--precision-cache", type=Path, default=None, help="int8: folder that caches the quantised graph")
     p.add_argument("--top-k", type=int, default=20)
     p.add_argument("--min-score", type=float, default=0.0)
     p.add_argument("--max-width", type=float, default=0.10)
@@ -134,11 +142,14 @@ def _build_detector(args: argparse.Namespace) -> Any:
 
         return AntipodalBaseline()
     from model.detector import GraspDetector
+    from model.precision import apply_precision
 
     size = parse_size(args.input_size)
     if args.random_init:
-        return GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
-    return GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+        detector = GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
+    else:
+        detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+    return apply_precision(detector, args.precision, cache_dir=args.precision_cache)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -164,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         rgb = read_rgb(args.rgb)
         result = detector.detect(rgb, read_depth(args.depth), intrinsics, depth_scale, options)
-    except (InputError, WeightsError) as exc:
+    except (InputError, WeightsError, PrecisionError) as exc:
         print(f"e3grasp detect: error: {exc}", file=sys.stderr)
         return 2
     document = json.dumps(result_to_json(result), indent=2)

@@ -48,13 +48,19 @@ class E3GNet(nn.Module):
         self.fpn = FPN(self.encoder.feature_channels, d)
         self.global_heads = GlobalHeads(d, config.head)
         self.regional_head = RegionalHead(d + 2, config.region)
+        # The dense pass's compute dtype (model/precision.py sets bfloat16); its outputs are always float32.
+        self.dense_dtype: torch.dtype = torch.float32
 
     # ------------------------------------------------------------------ dense part
     def forward_dense(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        """(B, 6, H, W) → dense head outputs at ``head_stride`` + ``features`` (P2, stride 4)."""
+        """(B, 6, H, W) → dense head outputs at ``head_stride`` + ``features`` (P2, stride 4), float32."""
+        if self.dense_dtype != torch.float32:
+            x = x.to(self.dense_dtype)
         pyramid = self.fpn(self.encoder(x))
         out = self.global_heads(pyramid[1])
         out["features"] = pyramid[0]
+        if self.dense_dtype != torch.float32:
+            out = {name: value.float() for name, value in out.items()}
         return out
 
     # ------------------------------------------------------------------ region part

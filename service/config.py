@@ -43,6 +43,9 @@ class ServiceSettings(BaseSettings):
     onnx_dir: str | None = Field(
         None, description="--backend onnx: folder of exported graphs (exported there at start-up when empty)"
     )
+    precision: Literal["fp32", "bf16", "int8"] = Field(
+        "fp32", description="dense-pass precision: fp32, bf16 (AMX/AVX-512 BF16 CPUs) or int8 (onnxruntime, CPU)"
+    )
     max_batch_size: int = Field(4, ge=1, le=64, description="most frames per network call")
     max_delay_ms: float = Field(
         5.0, ge=0, le=10_000, description="batch wait, from its first request (none after a quiet spell this long)"
@@ -109,6 +112,10 @@ class ServiceSettings(BaseSettings):
             raise ValueError("api_key must not be empty (unset it to disable the check)")
         if self.backend == "onnx" and self.device != "cpu":
             raise ValueError("backend onnx runs on the CPU; use device cpu or backend torch")
+        if self.precision != "fp32" and self.backend == "onnx":
+            raise ValueError("precision bf16/int8 applies to backend torch (int8 brings its own onnxruntime graph)")
+        if self.precision == "int8" and self.device != "cpu":
+            raise ValueError("precision int8 runs on the CPU; use device cpu")
         return self
 
     @property

@@ -1,0 +1,230 @@
+"""Reduced precision for E3GNet's dense pass: ``fp32`` (default), ``bf16`` and ``int8``.
+
+- ``bf16``: the encoder, FPN and global heads hold bfloat16 weights and run in bfloat16 (oneDNN; AMX on
+  CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32, so
+  proposals, Region Feature Propagation, the regional head and decoding stay float32.
+- ``int8``: the dense graph is exported to ONNX (``model/onnx_export.py``), statically quantised by
+  onnxruntime (QDQ, per-channel int8 weights, uint8 activations, min-max calibration) on synthetic
+  frames, and run by onnxruntime in place of the torch dense pass (``model/onnx_backend.py``); the
+  regional head stays in torch float32. Calibration frames come from the synthetic train split
+  (``data/synth2`` of the checkout, or a given dataset root), else from the bundled ``samples/`` and the
+  benchmark's synthetic tabletop. The quantised graph is cached in ``cache_dir`` and reused when its recorded
+  config matches.
+
+The accuracy cost of each mode is measured, not assumed: see the model card's precision table.
+
+Example:
+    >>> det = GraspDetector.random_init("tiny", input_size=(160, 96))
+    >>> det = apply_precision(det, "bf16")   # doctest: +SKIP (needs a bf16-capable CPU)
+    >>> det.model_id.endswith("+bf16")       # doctest: +SKIP
+    True
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from model.types import FrameRequest
+
+if TYPE_CHECKING:  # torch loads lazily: the CLIs import this module for its names before any model
+    from model.detector import GraspDetector
+
+__all__ = ["PRECISIONS", "PrecisionError", "apply_precision", "bf16_supported", "calibration_frames"]
+
+PRECISIONS = ("fp32", "bf16", "int8")
+INT8_FILE = "e3gnet_dense_int8.onnx"
+CALIBRATION_FRAMES = 32
+_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CALIBRATION_DATA = _ROOT / "data" / "synth2"
+
+
+class PrecisionError(RuntimeError):
+    """The requested precision cannot run here (no bf16 support, no onnxruntime, failed quantisation)."""
+
+
+def bf16_supported() -> bool:
+    """Whether this CPU runs oneDNN bfloat16 kernels (AVX-512 BF16 or AMX)."""
+    import torch
+
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # builds without oneDNN
+        return False
+
+
+def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRATION_FRAMES) -> list[FrameRequest]:
+    """Frames for INT8 calibration: ``count`` views of the synthetic train split, or the bundled samples.
+
+    Args:
+        data_root: a dataset root in GraspNet layout with ``split: train`` scenes; None means the checkout's
+            ``data/synth2`` when it is there. A missing folder or one without train scenes falls back to
+            ``samples/*`` plus the benchmark's synthetic tabletop.
+        count: views to take, one per scene, spread evenly over the train scenes.
+    """
+    if data_root is None and DEFAULT_CALIBRATION_DATA.is_dir():
+        data_root = DEFAULT_CALIBRATION_DATA
+    if data_root is not None and Path(data_root).is_dir():
+        from training.dataset import GraspNetLayout  # lazy: only for calibration
+
+        layout = GraspNetLayout(data_root)
+        train = layout.scene_ids("train")
+        if train:
+            frames = []
+            for scene_id in train[:: max(1, len(train) // count)][:count]:
+                view = layout.load_view(scene_id, layout.view_ids(scene_id)[0])
+                frames.append(FrameRequest(view.rgb, view.depth, view.intrinsics, view.depth_scale))
+            return frames
+    import cv2
+
+    from benchmarks.frames import tabletop_frame
+
+    frames = []
+    for folder in sorted((_ROOT / "samples").glob("scene_*")):
+        rgb = cv2.cvtColor(cv2.imread(str(folder / "rgb.png")), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(folder / "depth.png"), cv2.IMREAD_UNCHANGED)
+        k = json.loads((folder / "intrinsics.json").read_text())
+        frames.append(FrameRequest(rgb, depth, k, float(k.get("depth_scale", 0.001))))
+    for seed in range(max(1, count - len(frames))):
+        rgb, depth, k = tabletop_frame(1280, 720, seed=seed)
+        frames.append(FrameRequest(rgb, depth, k, 0.001))
+    return frames[:count]
+
+
+def _dense_inputs(detector: GraspDetector, frames: Sequence[FrameRequest]) -> Iterator[np.ndarray]:
+    """The 6-channel network input of each frame, (1, 6, H, W) float32."""
+    import torch
+
+    from model.preprocess import build_input, collate, prepare_frame
+
+    for frame in frames:
+        batch = collate([prepare_frame(frame, detector.config.input)], torch.device("cpu"))
+        x = build_input(batch["rgb"], batch["depth"], batch["intrinsics"], detector.config.input)
+        yield np.ascontiguousarray(x.numpy(), dtype=np.float32)
+
+
+def _use_bf16(detector: GraspDetector) -> GraspDetector:
+    import torch
+
+    if not bf16_supported():
+        raise PrecisionError("bf16 needs a CPU with AVX-512 BF16 or AMX (oneDNN reports no bf16 support)")
+    net = detector.model
+    if not hasattr(net, "dense_dtype"):
+        raise PrecisionError(f"bf16 runs the torch network; this detector runs {type(net).__name__}")
+    for part in (net.encoder, net.fpn, net.global_heads):
+        part.to(torch.bfloat16)
+    net.dense_dtype = torch.bfloat16
+    return detector
+
+
+def _quantise(detector: GraspDetector, folder: Path, frames: Sequence[FrameRequest]) -> Path:
+    """Export the dense graph to ``folder`` and write its INT8 version; returns the INT8 graph's path."""
+    try:
+        from onnxruntime.quantization import (
+            CalibrationDataReader,
+            CalibrationMethod,
+            QuantFormat,
+            QuantType,
+            quantize_static,
+        )
+        from onnxruntime.quantization.shape_inference import quant_pre_process
+    except ImportError as err:
+        raise PrecisionError("int8 needs onnxruntime: pip install 'e3grasp[onnx]'") from err
+    from model.onnx_export import DENSE_FILE, DENSE_INPUT, OnnxExportError, export_onnx
+
+    try:
+        export_onnx(detector.model, folder, model_id=detector.model_id, regional_head=False)
+    except OnnxExportError as err:
+        raise PrecisionError(f"int8: the dense graph did not export: {err}") from err
+    inputs = list(_dense_inputs(detector, frames))
+
+    class _Reader(CalibrationDataReader):  # type: ignore[misc]
+        def __init__(self) -> None:
+            self._items = iter(inputs)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            x = next(self._items, None)
+            return None if x is None else {DENSE_INPUT: x}
+
+    prepared = folder / "e3gnet_dense_prepared.onnx"
+    quant_pre_process(str(folder / DENSE_FILE), str(prepared))
+    quantize_static(
+        str(prepared),
+        str(folder / INT8_FILE),
+        _Reader(),
+        quant_format=QuantFormat.QDQ,
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+        calibrate_method=CalibrationMethod.MinMax,
+    )
+    prepared.unlink(missing_ok=True)
+    return folder / INT8_FILE
+
+
+def _use_int8(
+    detector: GraspDetector,
+    cache_dir: str | Path | None,
+    data_root: str | Path | None,
+    threads: int | None,
+) -> GraspDetector:
+    from model.onnx_backend import OnnxBackendError, OnnxE3GNet
+
+    if detector.device.type != "cpu":
+        raise PrecisionError(f"int8 runs in onnxruntime on the CPU; this detector is on {detector.device}")
+    if not hasattr(detector.model, "dense_dtype"):
+        raise PrecisionError(f"int8 replaces the torch dense pass; this detector runs {type(detector.model).__name__}")
+    folder = Path(cache_dir) if cache_dir is not None else Path(tempfile.mkdtemp(prefix="e3grasp-int8-"))
+    path = folder / INT8_FILE
+    net = detector.model
+    try:
+        model: Any = OnnxE3GNet(net, path, None, threads=threads) if path.is_file() else None
+    except OnnxBackendError:
+        model = None  # exported for another config or unreadable: quantise again
+    if model is None:
+        path = _quantise(detector, folder, calibration_frames(data_root))
+        try:
+            model = OnnxE3GNet(net, path, None, threads=threads)
+        except OnnxBackendError as err:
+            raise PrecisionError(f"int8: the quantised graph does not load: {err}") from err
+    detector.model = model
+    detector.card = {**detector.card, "int8_graph": str(path)}
+    return detector
+
+
+def apply_precision(
+    detector: GraspDetector,
+    precision: str,
+    *,
+    cache_dir: str | Path | None = None,
+    data_root: str | Path | None = None,
+    threads: int | None = None,
+) -> GraspDetector:
+    """Switch a detector's dense pass to ``precision`` in place (and return it).
+
+    Args:
+        detector: a torch detector (``fp32`` leaves it as it is).
+        precision: one of :data:`PRECISIONS`.
+        cache_dir: ``int8``: folder for the exported and quantised graphs (reused when they fit).
+        data_root: ``int8``: dataset root whose train split calibrates the quantisation.
+        threads: ``int8``: onnxruntime intra-op threads (default: torch's setting).
+
+    Raises:
+        PrecisionError: unknown precision, or it cannot run on this machine or detector.
+    """
+    if precision not in PRECISIONS:
+        raise PrecisionError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "fp32":
+        return detector
+    if precision == "bf16":
+        detector = _use_bf16(detector)
+    else:
+        detector = _use_int8(detector, cache_dir, data_root, threads)
+    detector.model_id = f"{detector.model_id}+{precision}"
+    detector.card = {**detector.card, "precision": precision}
+    return detector

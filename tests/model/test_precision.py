@@ -1,0 +1,112 @@
+"""Reduced precision for the dense pass (model/precision.py) and its flags on detect, serve and bench."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from benchmarks.frames import tabletop_frame
+from model.cli_detect import build_parser
+from model.detector import GraspDetector
+from model.precision import PRECISIONS, PrecisionError, apply_precision, bf16_supported, calibration_frames
+from model.types import FrameRequest
+
+pytestmark = pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")
+
+SIZE = (160, 96)
+
+
+def _detector() -> GraspDetector:
+    return GraspDetector.random_init("tiny", input_size=SIZE)
+
+
+def _dense(detector: GraspDetector) -> dict[str, torch.Tensor]:
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 6, SIZE[1], SIZE[0], generator=gen) * 2 - 1
+    with torch.inference_mode():
+        return detector.model.forward_dense(x)
+
+
+def _frame() -> FrameRequest:
+    rgb, depth, k = tabletop_frame(320, 192)
+    return FrameRequest(rgb, depth, k, 0.001)
+
+
+def test_fp32_is_the_untouched_detector() -> None:
+    reference, detector = _detector(), _detector()
+    assert apply_precision(detector, "fp32") is detector
+    assert detector.model_id == reference.model_id
+    for name, value in _dense(reference).items():
+        assert torch.equal(value, _dense(detector)[name]), name
+
+
+def test_unknown_precision_is_refused() -> None:
+    with pytest.raises(PrecisionError, match="fp16"):
+        apply_precision(_detector(), "fp16")
+
+
+@pytest.mark.skipif(not bf16_supported(), reason="this CPU has no oneDNN bfloat16 kernels")
+def test_bf16_dense_pass_is_close_to_fp32_and_float32_out() -> None:
+    reference = _dense(_detector())
+    detector = apply_precision(_detector(), "bf16")
+    assert detector.model_id.endswith("+bf16") and detector.card["precision"] == "bf16"
+    assert next(detector.model.encoder.parameters()).dtype == torch.bfloat16
+    assert next(detector.model.regional_head.parameters()).dtype == torch.float32  # only the dense pass
+    got = _dense(detector)
+    for name, value in got.items():
+        assert value.dtype == torch.float32, name
+        # bf16 keeps 8 significant bits; an untrained network amplifies the rounding (trained: ~2 %).
+        relative = (value - reference[name]).abs().mean() / reference[name].abs().mean()
+        assert relative.item() < 0.3, name
+    heat_error = (torch.sigmoid(got["heatmap"]) - torch.sigmoid(reference["heatmap"])).abs().mean().item()
+    assert heat_error < 0.05
+    assert not torch.equal(got["heatmap"], reference["heatmap"])  # it really ran in bf16
+    result = detector.detect_batch([_frame(), _frame()])
+    assert len(result) == 2 and all(np.isfinite(r.grasps.scores).all() for r in result)
+
+
+def test_int8_quantises_once_caches_detects_and_refuses_twice(tmp_path: Path) -> None:
+    no_data = tmp_path / "no-dataset"
+    frames = calibration_frames(no_data, count=3)
+    assert len(frames) == 3  # the bundled samples, then synthetic tabletops
+    detector = apply_precision(_detector(), "int8", cache_dir=tmp_path, data_root=no_data)
+    graph = tmp_path / "e3gnet_dense_int8.onnx"
+    assert graph.is_file() and detector.model_id.endswith("+int8")
+    assert type(detector.model).__name__ == "OnnxE3GNet"
+    # Quantised weights: far fewer bytes than the float graph.
+    assert graph.stat().st_size < 0.5 * (tmp_path / "e3gnet_dense.onnx").stat().st_size
+    reference = _dense(_detector())
+    got = _dense(detector)
+    for name, value in got.items():
+        assert value.shape == reference[name].shape and value.dtype == torch.float32, name
+        assert not torch.equal(value, reference[name]), name
+    heat_error = (torch.sigmoid(got["heatmap"]) - torch.sigmoid(reference["heatmap"])).abs().mean().item()
+    assert heat_error < 0.1
+    result = detector.detect(*tabletop_frame(320, 192))
+    assert np.isfinite(result.grasps.scores).all()
+    # A second detector reuses the cached graph instead of quantising again.
+    stamp = graph.stat().st_mtime_ns
+    again = apply_precision(_detector(), "int8", cache_dir=tmp_path, data_root=no_data)
+    assert graph.stat().st_mtime_ns == stamp and again.model_id == detector.model_id
+    # Reduced precision applies to the torch network only, once.
+    for precision in ("int8", "bf16"):
+        with pytest.raises(PrecisionError, match="OnnxE3GNet"):
+            apply_precision(detector, precision, cache_dir=tmp_path)
+
+
+def test_flags_exist_on_detect_serve_and_bench() -> None:
+    from benchmarks.bench_model import build_parser as bench_parser
+    from service.config import parse_settings
+
+    args = build_parser().parse_args(["--rgb", "a", "--depth", "b", "--intrinsics", "c", "--precision", "int8"])
+    assert args.precision == "int8"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--rgb", "a", "--depth", "b", "--intrinsics", "c", "--precision", "fp16"])
+    assert parse_settings(["--random-init", "--precision", "bf16"]).precision == "bf16"
+    with pytest.raises(ValueError, match="precision"):
+        parse_settings(["--random-init", "--precision", "int8", "--backend", "onnx"])
+    assert bench_parser().parse_args(["--precision", "bf16"]).precision == "bf16"
+    assert set(PRECISIONS) == {"fp32", "bf16", "int8"}
