@@ -19,6 +19,7 @@ from e3grasp_client.grasps import Grasps
 
 __all__ = [
     "CameraIntrinsics",
+    "CheckedFrame",
     "DetectOptions",
     "DetectionResult",
     "FrameRequest",
@@ -205,6 +206,29 @@ class FrameRequest:
     intrinsics: Any
     depth_scale: float = 0.001
     options: DetectOptions = field(default_factory=DetectOptions)
+
+
+@dataclass(frozen=True)
+class CheckedFrame:
+    """A frame that passed :func:`model.preprocess.validate_frame`: pre-processing trusts it as it is.
+
+    Only ``validate_frame`` builds one (``GraspDetector.validate`` returns it), so holding a
+    ``CheckedFrame`` means every check has run once; ``detect_batch`` and ``prepare_frame`` do not
+    check it again.
+
+    Attributes:
+        rgb: (H, W, 3) uint8 RGB image.
+        depth: (H, W) depth in sensor units, one of the accepted dtypes; 0 or NaN = invalid.
+        intrinsics: parsed intrinsics of this image.
+        depth_scale: metres per depth unit, within the plausible range.
+        options: detection options whose masks match the image size.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    depth_scale: float
+    options: DetectOptions
 
 
 @dataclass

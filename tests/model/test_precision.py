@@ -5,13 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 import torch
 
 from benchmarks.frames import tabletop_frame
 from model.cli_detect import build_parser
 from model.detector import GraspDetector
-from model.precision import PRECISIONS, PrecisionError, apply_precision, bf16_supported, calibration_frames
+from model.precision import INT8_FILE, PRECISIONS, PrecisionError, apply_precision, bf16_supported, calibration_frames
 from model.types import FrameRequest
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")
@@ -73,11 +74,13 @@ def test_int8_quantises_once_caches_detects_and_refuses_twice(tmp_path: Path) ->
     frames = calibration_frames(no_data, count=3)
     assert len(frames) == 3  # the bundled samples, then synthetic tabletops
     detector = apply_precision(_detector(), "int8", cache_dir=tmp_path, data_root=no_data)
-    graph = tmp_path / "e3gnet_dense_int8.onnx"
+    graph = tmp_path / INT8_FILE
     assert graph.is_file() and detector.model_id.endswith("+int8")
     assert type(detector.model).__name__ == "OnnxE3GNet"
-    # Quantised weights: far fewer bytes than the float graph.
-    assert graph.stat().st_size < 0.5 * (tmp_path / "e3gnet_dense.onnx").stat().st_size
+    # Quantised weights: fewer bytes than the float graph, and quantise/dequantise pairs in it.
+    assert graph.stat().st_size < 0.7 * (tmp_path / "e3gnet_dense.onnx").stat().st_size
+    ops = [node.op_type for node in onnx.load(str(graph)).graph.node]
+    assert ops.count("QuantizeLinear") > 10 and "DequantizeLinear" in ops
     reference = _dense(_detector())
     got = _dense(detector)
     for name, value in got.items():
