@@ -127,7 +127,8 @@ def _voxel_centroids(columns: np.ndarray, voxel_size: float, origin: np.ndarray)
     Every subset of the points that holds whole voxels gives exactly those voxels' centroids (same sums
     in the same order), which lets :func:`grasp_collisions` crop a cloud before voxelising it.
     """
-    cells = np.floor((columns - origin[:, None]) / voxel_size).astype(np.int64)
+    # Coordinates are >= origin (the points' minimum), so truncation is floor: one pass fewer.
+    cells = ((columns - origin[:, None]) / voxel_size).astype(np.int64)
     dims = cells.max(axis=1) + 1
     keys = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]  # one int64 per voxel
     # A stable argsort instead of np.unique: clouds from depth images come in long sorted runs, which
@@ -428,8 +429,9 @@ def grasp_collisions(
     if voxel_size is not None:
         cell = _COLUMN_VOXELS * voxel_size
         # Columns are whole voxels: a point's column is its voxel index // _COLUMN_VOXELS.
-        vox_a = np.floor((columns[a] - origin[a]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
-        vox_c = np.floor((columns[b] - origin[b]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
+        # Same cells as _voxel_centroids computes (coordinates >= origin: truncation is floor).
+        vox_a = ((columns[a] - origin[a]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
+        vox_c = ((columns[b] - origin[b]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
         slices = _column_slices(boxes, origin, cell, axes)
         col_a, col_c, _, _, touched = slices
         marks = _touched_columns(col_a, col_c, touched, (int(vox_a.max()) + 1, int(vox_c.max()) + 1))
@@ -440,8 +442,8 @@ def grasp_collisions(
     else:
         cell = _COLUMN
         slices = _column_slices(boxes, origin, cell, axes)
-    index_a = np.floor((columns[a] - origin[a]) / cell).astype(np.int64)
-    index_c = np.floor((columns[b] - origin[b]) / cell).astype(np.int64)
+    index_a = ((columns[a] - origin[a]) / cell).astype(np.int64)  # >= 0: truncation is floor
+    index_c = ((columns[b] - origin[b]) / cell).astype(np.int64)
     col_a, col_c, lo, hi, touched = slices
     # One sorted key: column (a, c) then the coordinate along the third axis; columns lie `stride` apart.
     n_c = int(max(index_c.max(), col_c.max())) + 2
