@@ -223,11 +223,21 @@ def run_benchmark(
     }
 
 
-def model_method(detector: Any, options: DetectOptions) -> Method:
-    """A method running the detector with fixed options."""
+def model_method(detector: Any, options: DetectOptions, rgb: str = "as-is") -> Method:
+    """A method running the detector with fixed options.
+
+    ``rgb="flat"`` replaces the colour image by flat grey (128) and ``"grey"`` by its luminance: the
+    colour ablation of the model card (how much of the result the colour channels carry).
+    """
 
     def run(frame: RealFrame) -> DetectionResult:
-        return detector.detect(frame.rgb, frame.depth, frame.intrinsics, frame.depth_scale, options)
+        image = frame.rgb
+        if rgb == "flat":
+            image = np.full_like(frame.rgb, 128)
+        elif rgb == "grey":
+            luma = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+            image = np.repeat(luma[..., None], 3, axis=2)
+        return detector.detect(image, frame.depth, frame.intrinsics, frame.depth_scale, options)
 
     return run
 
@@ -299,6 +309,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="objects of frames without a mask image: 'mask' = the §6.1 above-the-plane fallback (default), "
         "'points' = rasterise the frame's object_points.npy",
     )
+    p.add_argument(
+        "--rgb",
+        choices=("as-is", "grey", "flat"),
+        default="as-is",
+        help="colour ablation for the model variants: the frame's colour, its luminance, or flat grey",
+    )
     p.add_argument("--no-baseline", action="store_true", help="skip the analytic baseline")
     p.add_argument("--per-frame", action="store_true", help="keep every grasp's verdict in the frame records")
     p.add_argument("--output", type=Path, default=None, help="also write the JSON here")
@@ -314,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     base = plain.with_updates(workspace=args.workspace or "none", rank=args.rank or "model")
     names = list(ALL_VARIANTS) if args.variants == "all" else args.variants.split(",")
     chosen = {n: variant_options(n, base) for n in names}
-    methods: dict[str, Method] = {n: model_method(detector, o) for n, o in chosen.items()}
+    methods: dict[str, Method] = {n: model_method(detector, o, args.rgb) for n, o in chosen.items()}
     if not args.no_baseline:
         from training.baseline import AntipodalBaseline
 
@@ -329,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "real_frames",
         "model_id": detector.model_id,
         "weights": args.weights or "bundled",
+        "rgb": args.rgb,
         "top_k": args.top_k,
         "options": {n: {k: o.summary()[k] for k in ("max_grasps", "workspace", "rank")} for n, o in chosen.items()},
         "rules": "DESIGN.md 6.1 (benchmarks/real_judge.py)",
