@@ -18,6 +18,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from e3grasp_client.rest_json import detection_json
 
 from model.precision import PRECISIONS, PrecisionError
 from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
@@ -57,17 +58,15 @@ def read_intrinsics(path: Path) -> dict[str, Any]:
 
 
 def result_to_json(result: DetectionResult) -> dict[str, Any]:
-    """The JSON document ``detect`` writes (same field names as the REST API)."""
-    out: dict[str, Any] = {
-        "model_id": result.model_id,
-        "grasps": result.grasps.to_dicts(),
-        "options": result.options.summary(),
-        "timings_ms": result.timings_ms,
-        "warnings": result.warnings,
-    }
-    if result.grasps_base is not None:
-        out["grasps_base"] = result.grasps_base.to_dicts()
-    return out
+    """The JSON document ``detect`` writes: the REST response body (``rest_json.detection_json``)."""
+    return detection_json(
+        result.grasps,
+        model_id=result.model_id,
+        timings_ms=result.timings_ms,
+        warnings=result.warnings,
+        options=result.options.summary(),
+        grasps_base=result.grasps_base,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,8 +1,11 @@
-"""The in-process grasp detector: the one thing ``service/`` imports from ``model/``.
+"""The in-process grasp detector: what ``service/__main__`` builds and the service core drives.
 
-``GraspDetector`` owns a reparameterised E3GNet and runs the whole pipeline with stage timings:
-validate → resize (intrinsics scaled) → 6-channel input → network (one batched call) → decode →
-post-process (masks, width range, collision, NMS, top-k) → optional transform to the robot base.
+``service/`` imports ``model.types`` (requests, results, errors: numpy only) everywhere and this module
+only where the process starts. ``GraspDetector`` owns a reparameterised E3GNet and runs the whole
+pipeline with stage timings: validate (once: :meth:`GraspDetector.validate` returns the
+:class:`~model.types.CheckedFrame` the rest trusts) → resize (intrinsics scaled) → 6-channel input →
+network (one batched call) → decode → post-process (masks, width range, collision, NMS, top-k) →
+optional transform to the robot base.
 
 Example:
     >>> det = GraspDetector.random_init("tiny", input_size=(160, 96))
@@ -28,9 +31,9 @@ from model.config import E3GNetConfig
 from model.decode import decode_grasps
 from model.e3gnet import E3GNet
 from model.gripper import GripperGeometry
-from model.postprocess import check_source_mask_shapes, postprocess
+from model.postprocess import postprocess
 from model.preprocess import PreparedFrame, collate, prepare_frame, validate_frame
-from model.types import CameraIntrinsics, DetectionResult, DetectOptions, FrameRequest, InputError
+from model.types import CameraIntrinsics, CheckedFrame, DetectionResult, DetectOptions, FrameRequest
 from model.weights import DEFAULT_WEIGHTS, WeightsError, load_weights
 
 
@@ -111,12 +114,16 @@ class GraspDetector:
             "card": {k: v for k, v in self.card.items() if k != "config"},
         }
 
-    def validate(self, frame: FrameRequest) -> None:
-        """Cheap input checks (no torch); raises :class:`InputError` naming the field."""
-        rgb, depth, _, _ = validate_frame(frame)
-        if not isinstance(frame.options, DetectOptions):
-            raise InputError("options", f"must be DetectOptions, got {type(frame.options).__name__}")
-        check_source_mask_shapes(frame.options, depth.shape[:2])
+    def validate(self, frame: FrameRequest) -> CheckedFrame:
+        """Cheap input checks (no torch), run once per frame.
+
+        Returns:
+            the :class:`CheckedFrame` that :meth:`detect_batch` runs without checking it again.
+
+        Raises:
+            InputError: naming the field at fault.
+        """
+        return validate_frame(frame)
 
     # ------------------------------------------------------------------ inference
     def detect(
@@ -145,20 +152,19 @@ class GraspDetector:
         frame = FrameRequest(rgb, depth, intrinsics, depth_scale, options or DetectOptions())
         return self.detect_batch([frame])[0]
 
-    def detect_batch(self, frames: Sequence[FrameRequest]) -> list[DetectionResult]:
+    def detect_batch(self, frames: Sequence[CheckedFrame | FrameRequest]) -> list[DetectionResult]:
         """Detect grasps in several frames (any sizes and options) with one network call.
 
-        All frames are resized to the network input size, so they always share one batch. An invalid
-        frame raises :class:`InputError` before any compute; callers that must isolate failures call
-        :meth:`validate` per frame first (as the service's batcher does).
+        All frames are resized to the network input size, so they always share one batch. A
+        ``FrameRequest`` is validated here and an invalid one raises :class:`InputError` before any
+        compute; callers that must isolate failures call :meth:`validate` per frame first and pass the
+        ``CheckedFrame`` (as the service does), which is not checked again.
         """
         if not frames:
             return []
         t0 = time.perf_counter()
-        prepared: list[PreparedFrame] = []
-        for frame in frames:
-            self.validate(frame)
-            prepared.append(prepare_frame(frame, self.config.input))
+        checked = [f if isinstance(f, CheckedFrame) else self.validate(f) for f in frames]
+        prepared: list[PreparedFrame] = [prepare_frame(frame, self.config.input) for frame in checked]
         batch = collate(prepared, self.device)
         t1 = time.perf_counter()
         with self._lock, torch.inference_mode():
@@ -170,7 +176,7 @@ class GraspDetector:
         results = []
         network_ms = (t2 - t1) * 1000.0
         preprocess_ms = (t1 - t0) * 1000.0 / len(frames)
-        for i, (frame, prep) in enumerate(zip(frames, prepared, strict=True)):
+        for i, (frame, prep) in enumerate(zip(checked, prepared, strict=True)):
             tp = time.perf_counter()
             opts = frame.options
             frame_warnings = list(prep.warnings)

@@ -18,7 +18,16 @@ import torch
 
 from model.config import InputConfig
 from model.geometry import ray_grid
-from model.types import MAX_DEPTH_SCALE, MIN_DEPTH_SCALE, CameraIntrinsics, FrameRequest, InputError
+from model.postprocess import check_source_mask_shapes
+from model.types import (
+    MAX_DEPTH_SCALE,
+    MIN_DEPTH_SCALE,
+    CameraIntrinsics,
+    CheckedFrame,
+    DetectOptions,
+    FrameRequest,
+    InputError,
+)
 
 MAX_IMAGE_SIDE = 4096
 MIN_IMAGE_SIDE = 16
@@ -53,8 +62,16 @@ class PreparedFrame:
     cloud_intrinsics: CameraIntrinsics | None = None
 
 
-def validate_frame(frame: FrameRequest) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, float]:
-    """Check a frame cheaply; return (rgb, depth, intrinsics, depth_scale) or raise :class:`InputError`."""
+def validate_frame(frame: FrameRequest) -> CheckedFrame:
+    """Check a frame cheaply (numpy only): the one validation of a request's arrays, intrinsics and options.
+
+    Returns:
+        the :class:`CheckedFrame` pre-processing trusts (depth squeezed to (H, W), intrinsics parsed).
+
+    Raises:
+        InputError: naming the field at fault (``rgb``, ``depth``, ``intrinsics.fx``, ``depth_scale``,
+            ``options``, ``options.workspace_mask`` ...).
+    """
     rgb, depth = frame.rgb, frame.depth
     if not isinstance(rgb, np.ndarray):
         raise InputError("rgb", f"must be a numpy array, got {type(rgb).__name__}")
@@ -88,12 +105,20 @@ def validate_frame(frame: FrameRequest) -> tuple[np.ndarray, np.ndarray, CameraI
         raise InputError(
             "depth_scale", f"must be in [{MIN_DEPTH_SCALE}, {MAX_DEPTH_SCALE}] metres per unit, got {scale}"
         )
-    return rgb, depth, intrinsics, scale
+    if not isinstance(frame.options, DetectOptions):
+        raise InputError("options", f"must be DetectOptions, got {type(frame.options).__name__}")
+    check_source_mask_shapes(frame.options, depth.shape[:2])
+    return CheckedFrame(rgb, depth, intrinsics, scale, frame.options)
 
 
-def prepare_frame(frame: FrameRequest, config: InputConfig) -> PreparedFrame:
-    """Validate and resize one frame to the network input size (intrinsics scaled with it)."""
-    rgb, depth, intrinsics, depth_scale = validate_frame(frame)
+def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> PreparedFrame:
+    """Resize one frame to the network input size (intrinsics scaled with it).
+
+    A :class:`CheckedFrame` is trusted as it is; a ``FrameRequest`` (training, benchmarks) is validated
+    first.
+    """
+    checked = frame if isinstance(frame, CheckedFrame) else validate_frame(frame)
+    rgb, depth, intrinsics, depth_scale = checked.rgb, checked.depth, checked.intrinsics, checked.depth_scale
     h, w = depth.shape
     sx, sy = config.width / w, config.height / h
     if (w, h) != (config.width, config.height):

@@ -1,8 +1,9 @@
 """The service core both transports share: one detector, one batcher, readiness, metrics.
 
 ``GraspService.detect`` is the whole request path: decode (off the event loop when PNG/JPEG) →
-``detector.validate`` (cheap, no torch) → the batcher (deadline, queue cap) → a transport-neutral
-:class:`DetectOutcome` that REST and gRPC each serialise.
+``detector.validate`` (cheap, no torch; the frame's one validation, returning the ``CheckedFrame`` the
+batcher carries) → the batcher (deadline, queue cap) → a transport-neutral :class:`DetectOutcome` that
+REST and gRPC each serialise. The model's ``InputError`` becomes ``InvalidInput`` here and nowhere else.
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import numpy as np
+
 from e3grasp import __version__
-from model.types import DetectionResult, FrameRequest, InputError
+from model.types import CameraIntrinsics, CheckedFrame, DetectionResult, FrameRequest, InputError
 from service.batcher import DynamicBatcher
 from service.config import ServiceSettings
 from service.errors import InvalidInput, NotReady
@@ -30,14 +33,23 @@ class Detector(Protocol):
     model_id: str
 
     def info(self) -> dict[str, Any]: ...
-    def validate(self, frame: FrameRequest) -> None: ...
-    def detect_batch(self, frames: list[FrameRequest]) -> list[DetectionResult]: ...
+    def validate(self, frame: FrameRequest) -> CheckedFrame: ...
+    def detect_batch(self, frames: list[CheckedFrame]) -> list[DetectionResult]: ...
     def warmup(self, batch_sizes: Any = (1,)) -> None: ...
 
 
 @dataclass
 class DetectOutcome:
-    """A served detection: the detector's result plus what the response echoes and the service's timings."""
+    """A served detection: the detector's result plus what the response echoes and the service's timings.
+
+    Attributes:
+        result: the detector's result.
+        request_id, frame_id, stamp: echoed in the response.
+        depth_scale: the depth scale applied (metres per unit).
+        timings_ms: per-stage wall times, the service's (decode, queue, inference, total) included.
+        rgb: the decoded (H, W, 3) uint8 RGB of the request (the overlay draws on it).
+        intrinsics: the parsed intrinsics of the request.
+    """
 
     result: DetectionResult
     request_id: str
@@ -45,6 +57,8 @@ class DetectOutcome:
     stamp: float
     depth_scale: float
     timings_ms: dict[str, float] = field(default_factory=dict)
+    rgb: np.ndarray | None = field(default=None, repr=False)
+    intrinsics: CameraIntrinsics | None = None
 
     def applied_options(self) -> dict[str, Any]:
         """Options actually applied, JSON-friendly, with the depth scale."""
@@ -66,7 +80,7 @@ class GraspService:
         self.detector = detector
         self.settings = settings
         self.metrics = metrics or ServiceMetrics()
-        self.batcher: DynamicBatcher[FrameRequest, DetectionResult] = DynamicBatcher(
+        self.batcher: DynamicBatcher[CheckedFrame, DetectionResult] = DynamicBatcher(
             detector.detect_batch,
             max_batch_size=settings.max_batch_size,
             max_delay_ms=settings.max_delay_ms,
@@ -149,15 +163,11 @@ class GraspService:
         if timeout_s is None:
             timeout_s = raw.timeout_s if raw.timeout_s is not None else self.settings.request_timeout_ms / 1000.0
         deadline_s = timeout_s
-        if raw.needs_codec:
-            decoded = await asyncio.to_thread(decode_frame, raw, max_pixels=self.settings.max_image_pixels)
-        else:
-            decoded = decode_frame(raw, max_pixels=self.settings.max_image_pixels)
-        self._validate(decoded)
+        decoded, checked = await self._decode_and_validate(raw)
         remaining = deadline_s - (time.monotonic() - received)
         self.metrics.inflight.inc()
         try:
-            done = await self.batcher.submit(decoded.request, timeout_s=remaining)
+            done = await self.batcher.submit(checked, timeout_s=remaining)
         finally:
             self.metrics.inflight.dec()
         self.metrics.queue_latency.observe(done.queue_ms / 1000.0)
@@ -170,11 +180,23 @@ class GraspService:
             total=(time.monotonic() - received) * 1000.0,
         )
         return DetectOutcome(
-            result, decoded.request_id, decoded.frame_id, decoded.stamp, decoded.request.depth_scale, timings
+            result,
+            decoded.request_id,
+            decoded.frame_id,
+            decoded.stamp,
+            checked.depth_scale,
+            timings,
+            rgb=checked.rgb,
+            intrinsics=checked.intrinsics,
         )
 
-    def _validate(self, decoded: DecodedFrame) -> None:
+    async def _decode_and_validate(self, raw: RawFrame) -> tuple[DecodedFrame, CheckedFrame]:
+        """Decode (off the event loop when PNG/JPEG) and validate once; model errors become ``InvalidInput``."""
         try:
-            self.detector.validate(decoded.request)
+            if raw.needs_codec:
+                decoded = await asyncio.to_thread(decode_frame, raw, max_pixels=self.settings.max_image_pixels)
+            else:
+                decoded = decode_frame(raw, max_pixels=self.settings.max_image_pixels)
+            return decoded, self.detector.validate(decoded.request)
         except InputError as err:
             raise InvalidInput(err.field, err.message) from None

@@ -1,12 +1,12 @@
 """Transport-neutral frames: what REST and gRPC both parse into (``RawFrame``) and decode from.
 
 Both transports fill a :class:`RawFrame` (payload bytes + metadata), then :func:`decode_frame` turns it
-into the detector's ``FrameRequest``, so the two cannot drift in what they accept.
+into the detector's ``FrameRequest``, so the two cannot drift in what they accept. The detector's
+``validate`` then checks it once and returns the ``CheckedFrame`` the batcher carries.
 """
 
 from __future__ import annotations
 
-import math
 import time
 import uuid
 from collections.abc import Mapping
@@ -74,13 +74,6 @@ class DecodedFrame:
     decode_ms: float
 
 
-def _number(name: str, value: Any) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise InvalidInput(name, f"must be a number, got {value!r}") from None
-
-
 def _short_text(name: str, value: str) -> str:
     if len(value) > MAX_ID_CHARS:
         raise InvalidInput(name, f"must be at most {MAX_ID_CHARS} characters")
@@ -88,15 +81,18 @@ def _short_text(name: str, value: str) -> str:
 
 
 def decode_frame(raw: RawFrame, *, max_pixels: int) -> DecodedFrame:
-    """Decode payloads, check sizes agree, build validated intrinsics and options.
+    """Decode payloads and build the detector's request: intrinsics and options parsed, masks decoded.
+
+    The frame's own checks (RGB/depth sizes, dtypes, depth scale, mask sizes) are the detector's
+    ``validate``, run next by :meth:`service.core.GraspService.detect`, which also turns the model's
+    ``InputError`` into ``InvalidInput`` (the one place that does).
 
     Raises:
-        InvalidInput: naming the field at fault (``rgb``, ``depth``, ``intrinsics.fx``, ``options.top_k`` ...).
+        InvalidInput: a payload or envelope field is malformed (``rgb``, ``depth``, ``height``, masks ...).
+        InputError: the model's types refused a value (``intrinsics.fx``, ``options.max_grasps`` ...).
         PayloadTooLarge: an image is over ``max_pixels``.
     """
     started = time.perf_counter()
-    if raw.intrinsics is None:
-        raise InvalidInput("intrinsics", "required (fx, fy, cx, cy in pixels, or a 3x3 matrix K)")
     try:
         intrinsics = CameraIntrinsics.from_any(raw.intrinsics)
         option_values = dict(raw.options or {})
@@ -110,12 +106,6 @@ def decode_frame(raw: RawFrame, *, max_pixels: int) -> DecodedFrame:
         depth = decode_depth(
             raw.depth, raw.depth_encoding, raw.depth_dtype, raw.height, raw.width, max_pixels=max_pixels
         )
-        if depth.shape != rgb.shape[:2]:
-            raise InvalidInput(
-                "depth",
-                f"is {depth.shape[1]}x{depth.shape[0]} but rgb is {rgb.shape[1]}x{rgb.shape[0]}; "
-                "RGB and depth must be registered at one size",
-            )
         if raw.height and raw.width and (raw.height, raw.width) != rgb.shape[:2]:
             raise InvalidInput(
                 "height", f"says {raw.width}x{raw.height} but the images are {rgb.shape[1]}x{rgb.shape[0]}"
@@ -127,12 +117,8 @@ def decode_frame(raw: RawFrame, *, max_pixels: int) -> DecodedFrame:
             if data:
                 option_values[name] = decode_mask(data, encoding, h, w, max_pixels=max_pixels, field=name)
         options = DetectOptions.from_mapping(option_values)
-        scale = 0.001 if raw.depth_scale is None else _number("depth_scale", raw.depth_scale)
-        if not math.isfinite(scale) or scale <= 0:
-            raise InvalidInput("depth_scale", f"must be finite and > 0 (metres per depth unit), got {scale}")
-    except InputError as err:
-        raise InvalidInput(err.field, err.message) from None
     except TypeError as err:  # e.g. an option of the wrong type that the dataclass could not check
-        raise InvalidInput("options", str(err)) from None
+        raise InputError("options", str(err)) from None
+    scale = 0.001 if raw.depth_scale is None else raw.depth_scale  # checked with the frame, by the detector
     frame = FrameRequest(rgb=rgb, depth=depth, intrinsics=intrinsics, depth_scale=scale, options=options)
     return DecodedFrame(frame, request_id, frame_id, float(raw.stamp or 0.0), (time.perf_counter() - started) * 1e3)

@@ -1,19 +1,55 @@
-"""REST request/response schemas. Inputs: ``FrameMeta`` (and ``FrameJSON`` = meta + base64 payloads);
-outputs: ``DetectResponse`` with ``GraspOut`` items, ``ModelInfoOut``, ``HealthOut``, ``ErrorOut``."""
+"""REST request/response schemas and the OpenAPI text the routes share, so route files hold only routes.
+
+Inputs: ``FrameMeta`` (and ``FrameJSON`` = meta + base64 payloads); outputs: ``DetectResponse`` with
+``GraspOut`` items, ``ModelInfoOut``, ``HealthOut``, ``ErrorOut``, ``NotFoundOut``. Below them: the
+documented error table (``ERROR_RESPONSES``), the detect request body (``DETECT_BODY_DOC``), the PNG and
+sample-file responses, and ``outcome_json``, the JSON body of a detection.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
+from e3grasp_client.rest_json import detection_json
 from pydantic import BaseModel, ConfigDict, Field
+
+from service.core import DetectOutcome
+
+_FOCAL = {"type": "number", "exclusiveMinimum": 0}
+_ROW = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
+_MATRIX = {"type": "array", "items": _ROW, "minItems": 3, "maxItems": 3, "description": "3x3 camera matrix K"}
+# What e3grasp_client.camera.CameraIntrinsics.from_any reads (the server parses with it, not with pydantic).
+INTRINSICS_SCHEMA: dict[str, Any] = {
+    "anyOf": [
+        {
+            "type": "object",
+            "required": ["fx", "fy", "cx", "cy"],
+            "properties": {"fx": _FOCAL, "fy": _FOCAL, "cx": {"type": "number"}, "cy": {"type": "number"}},
+        },
+        {"type": "object", "required": ["K"], "properties": {"K": _MATRIX}},
+        _MATRIX,
+    ]
+}
+
+
+def _intrinsics_required(schema: dict[str, Any]) -> None:
+    schema["required"] = sorted({*schema.get("required", []), "intrinsics"})
+
+
+# Schema-valid deadlines start here: the JSON parser reads sub-microsecond numbers (down to 5e-324) as 0.
+MIN_TIMEOUT_MS = 0.001
 
 
 class FrameMeta(BaseModel):
     """Everything about a frame except its pixels (the ``meta`` part, the raw header, or the JSON body)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_intrinsics_required)
 
-    intrinsics: Any = Field(None, description="{fx, fy, cx, cy} in pixels, or a 3x3 matrix K. Required.")
+    intrinsics: Any = Field(
+        None,
+        description="{fx, fy, cx, cy} in pixels, or a 3x3 matrix K. Required.",
+        json_schema_extra=INTRINSICS_SCHEMA,
+    )
     depth_scale: float | None = Field(None, description="metres per depth unit (default 0.001, RealSense D4xx)")
     height: int | None = Field(None, ge=1, description="image rows; required for raw payloads")
     width: int | None = Field(None, ge=1, description="image columns; required for raw payloads")
@@ -32,7 +68,9 @@ class FrameMeta(BaseModel):
     request_id: str = Field("", description="echoed; assigned when empty")
     frame_id: str = Field("", description="camera frame name echoed in the result (default 'camera')")
     stamp: float = Field(0.0, description="capture time in seconds, echoed")
-    timeout_ms: float | None = Field(None, gt=0, description="deadline; X-Request-Timeout-Ms header also works")
+    timeout_ms: float | None = Field(
+        None, ge=MIN_TIMEOUT_MS, description="deadline (ms); X-Request-Timeout-Ms header also works"
+    )
     rgb_bytes: int | None = Field(
         None, ge=0, description="octet-stream: length of the rgb part; multipart: optional hint (meta sent first)"
     )
@@ -100,3 +138,78 @@ class ErrorBody(BaseModel):
 
 class ErrorOut(BaseModel):
     error: ErrorBody
+
+
+class NotFoundOut(BaseModel):
+    """A 404: no such sample, part or asset."""
+
+    detail: str
+
+
+# ------------------------------------------------------------------ OpenAPI text shared by the routes
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    code: {"model": ErrorOut, "description": text}
+    for code, text in {
+        413: "request or image too large",
+        415: "unsupported content type",
+        422: "invalid input; error.field names the part at fault",
+        503: "queue full (Retry-After says when to retry) or not ready",
+        504: "deadline passed; the frame was not computed",
+    }.items()
+}
+
+DETECT_BODY_DOC: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": "One RGB-D frame: multipart, raw octet-stream or JSON + base64.",
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["rgb", "depth", "meta"],
+                    "properties": {
+                        "rgb": {"type": "string", "format": "binary", "description": "PNG/JPEG or raw RGB8"},
+                        "depth": {"type": "string", "format": "binary", "description": "16-bit PNG or raw"},
+                        "meta": {**FrameMeta.model_json_schema(), "description": "FrameMeta as JSON"},
+                        "workspace_mask": {"type": "string", "format": "binary"},
+                        "object_mask": {"type": "string", "format": "binary"},
+                    },
+                },
+                "encoding": {"meta": {"contentType": "application/json"}},
+            },
+            "application/octet-stream": {
+                "schema": {"type": "string", "format": "binary"},
+                "description": "X-Header-Length: N; N bytes of FrameMeta JSON, then rgb, depth, masks",
+            },
+            "application/json": {"schema": FrameJSON.model_json_schema(ref_template="#/components/schemas/{model}")},
+        },
+    }
+}
+
+DRAW_DOC = "draw at most this many grasps (best first); the detection's own max_grasps still applies"
+HEATMAP_DOC = "blend the predicted grasp-location heatmap under the grasps"
+
+PNG_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"image/png": {}}, "description": "the RGB image with the grasps drawn"},
+    **ERROR_RESPONSES,
+}
+
+SAMPLE_FILE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"image/png": {}, "image/jpeg": {}}, "description": "the image file as stored"},
+    404: {"model": NotFoundOut, "description": "no such sample, or a part other than rgb / depth"},
+}
+
+
+def outcome_json(outcome: DetectOutcome, model_id: str) -> dict[str, Any]:
+    """The JSON body of a DetectResponse (``e3grasp_client.rest_json.detection_json``, as the CLIs write)."""
+    result = outcome.result
+    return detection_json(
+        result.grasps,
+        model_id=result.model_id or model_id,
+        timings_ms=outcome.timings_ms,
+        warnings=result.warnings,
+        options=outcome.applied_options(),
+        grasps_base=result.grasps_base,
+        request_id=outcome.request_id,
+        stamp=outcome.stamp,
+    )

@@ -1,10 +1,15 @@
 """Malformed input against a real server: schemathesis over the OpenAPI spec (REST) and hypothesis-built
 protobuf messages (gRPC). Zero 5xx other than the documented 503/504, zero INTERNAL/UNKNOWN, and the
-server answers health afterwards. Counts land in ``tests/artifacts/fuzz_counts.json``."""
+server answers health afterwards. Counts land in ``tests/artifacts/fuzz_counts.json``. The REST contract
+itself (documented statuses and content types, schema-valid data accepted) is checked by the
+``schemathesis run --checks all`` CLI with ``schemathesis.toml``, bounded by ``CONTRACT_EXAMPLES``."""
 
 from __future__ import annotations
 
 import json
+import re
+import subprocess
+import sys
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,7 +28,9 @@ from schemathesis import GenerationMode
 
 from tests.deploy.conftest import soak
 
-ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
+REPO = Path(__file__).resolve().parents[2]
+ARTIFACTS = REPO / "tests" / "artifacts"
+CONTRACT_EXAMPLES = 25  # per operation and phase: about 1,500 cases, ~10 s on the loaded 2-core box
 REST_EXAMPLES = 20  # per operation
 GRPC_EXAMPLES = 60
 ALLOWED_5XX = {503, 504}  # overloaded / not ready, deadline: documented answers, not crashes
@@ -72,6 +79,20 @@ def test_rest_api_never_answers_a_server_error(api_operations, load_server, mode
             assert mode == GenerationMode.NEGATIVE
             COUNTS["rest"]["operations_without_negative_cases"] += 1
     assert soak.GraspClient(load_server.url).is_ready()
+
+
+def test_rest_contract_has_no_failures(load_server) -> None:  # noqa: ANN001
+    """``schemathesis run --checks all``: every check of every operation passes (issue 15: was 5 failures)."""
+    cli = Path(sys.executable).with_name("schemathesis")
+    cmd = [str(cli), "run", f"{load_server.url}/openapi.json", "--checks", "all", "--no-color"]
+    cmd += ["--max-examples", str(CONTRACT_EXAMPLES), "--seed", "15", "--generation-deterministic"]
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    tail = done.stdout[-4000:]
+    assert "Configuration:    " in done.stdout and "schemathesis.toml" in done.stdout, tail
+    assert done.returncode == 0, tail
+    generated = re.search(r"(\d+) generated", done.stdout)
+    assert generated is not None, tail
+    COUNTS["rest"]["contract_cases"] = int(generated.group(1))
 
 
 # ------------------------------------------------------------------ gRPC: hypothesis protobufs

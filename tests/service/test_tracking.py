@@ -38,14 +38,8 @@ from e3grasp_client._result import DetectResult
 from e3grasp_client.wire import decode_request, encode_request, grasps_from_proto, grasps_to_proto
 from scipy.spatial.transform import Rotation, Slerp
 
-from service.tracking import (
-    GraspTracker,
-    StreamTracking,
-    TrackerConfig,
-    TrackerRegistry,
-    _slerp_rotations,
-    pose_distances,
-)
+from service.tracking import GraspTracker, StreamTracking, TrackerConfig, TrackerRegistry, pose_distances
+from service.tracking.tracker import _slerp_rotations
 
 SAMPLE = REPO / "samples" / "scene_0000"
 FLIP = np.array([1.0, -1.0, -1.0])

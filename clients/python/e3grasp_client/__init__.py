@@ -22,9 +22,11 @@ from e3grasp_client._grpc import GraspGrpcClient
 from e3grasp_client._rest import GraspClient
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy
+from e3grasp_client.camera import CameraIntrinsics
 from e3grasp_client.grasps import Grasps, matrix_to_quaternion, quaternion_to_matrix
 
 __all__ = [
+    "CameraIntrinsics",
     "DeadlineExceeded",
     "DetectResult",
     "E3GraspError",

@@ -16,6 +16,7 @@ from e3grasp_client.camera import CameraIntrinsics, InputError
 
 ImageLike = Any  # np.ndarray, or bytes holding a PNG / JPEG file
 OPTION_ALIASES = {"top_k": "max_grasps"}
+MASK_NAMES = ("workspace_mask", "object_mask")
 
 
 @dataclass
@@ -138,6 +139,58 @@ def normalize_options(options: Mapping[str, Any]) -> dict[str, Any]:
             value = value.item()
         out[name] = value
     return out
+
+
+@dataclass
+class EncodedFrame:
+    """A frame checked and encoded by the client, ready for either transport to wrap.
+
+    Attributes:
+        rgb, depth: the pixel payloads.
+        masks: ``workspace_mask`` / ``object_mask`` payloads given.
+        intrinsics: {fx, fy, cx, cy}, checked.
+        depth_scale: metres per depth unit.
+        options: JSON-friendly options, aliases resolved.
+        request_id, frame_id, stamp: echoed by the server.
+    """
+
+    rgb: Part
+    depth: Part
+    masks: dict[str, Part]
+    intrinsics: dict[str, float]
+    depth_scale: float
+    options: dict[str, Any]
+    request_id: str = ""
+    frame_id: str = ""
+    stamp: float = 0.0
+
+    @property
+    def size(self) -> Part:
+        """The payload that knows the image size (a raw array's), else the depth part."""
+        return self.rgb if self.rgb.height is not None else self.depth
+
+
+def encode_frame(
+    rgb: ImageLike, depth: ImageLike, intrinsics: Any, depth_scale: float = 0.001, **fields: Any
+) -> EncodedFrame:
+    """Check and encode one frame before anything is sent (the arguments of ``detect``).
+
+    Args:
+        rgb, depth, intrinsics, depth_scale: as ``detect`` takes them.
+        **fields: ``request_id``, ``frame_id``, ``stamp``, ``workspace_mask`` and ``object_mask`` when given;
+            every other name is a detection option.
+
+    Raises:
+        InvalidRequest: a shape, dtype, size or intrinsics value is wrong (``field`` names it).
+    """
+    rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
+    check_same_size(rgb_part, depth_part)
+    echo = {name: fields.pop(name, default) for name, default in (("request_id", ""), ("frame_id", ""), ("stamp", 0.0))}
+    masks = {name: encode_mask(mask, name) for name in MASK_NAMES if (mask := fields.pop(name, None)) is not None}
+    return EncodedFrame(
+        rgb_part, depth_part, masks, normalize_intrinsics(intrinsics), float(depth_scale), normalize_options(fields),
+        str(echo["request_id"]), str(echo["frame_id"]), float(echo["stamp"]),
+    )  # fmt: skip
 
 
 def check_same_size(rgb: Part, depth: Part) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 from google.protobuf import json_format
 
 from e3grasp_client._auth import ApiKeyInterceptor, open_channel
+from e3grasp_client._base import BaseGraspClient
 from e3grasp_client._errors import (
     DeadlineExceeded,
     E3GraspError,
@@ -24,19 +25,9 @@ from e3grasp_client._errors import (
     ServerError,
     ServerUnavailable,
 )
-from e3grasp_client._frames import (
-    Frame,
-    ImageLike,
-    Part,
-    check_same_size,
-    encode_depth,
-    encode_mask,
-    encode_rgb,
-    normalize_intrinsics,
-    normalize_options,
-)
+from e3grasp_client._frames import EncodedFrame, Frame, ImageLike, Part, encode_frame
 from e3grasp_client._result import DetectResult
-from e3grasp_client._retry import RetryPolicy, call_with_retry
+from e3grasp_client._retry import RetryPolicy
 from e3grasp_client.wire import SERVICE_NAME, DetectPayload, encode_request, grasps_from_proto, pb, pb_grpc
 
 CLIENT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
@@ -111,7 +102,7 @@ def result_from_proto(msg: pb.DetectResponse) -> DetectResult:
 
 def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.DetectOptions:
     out = pb.DetectOptions()
-    for key, value in normalize_options(options).items():
+    for key, value in options.items():
         if key in _SCALARS:
             try:
                 setattr(out, key, value)
@@ -128,41 +119,32 @@ def _options_proto(options: Mapping[str, Any], masks: Mapping[str, Part]) -> pb.
     return out
 
 
-def build_payload(
-    rgb: ImageLike,
-    depth: ImageLike,
-    intrinsics: Any,
-    *,
-    depth_scale: float = 0.001,
-    request_id: str = "",
-    frame_id: str = "",
-    stamp: float = 0.0,
-    workspace_mask: Any = None,
-    object_mask: Any = None,
-    **options: Any,
-) -> DetectPayload:
+def build_payload(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: Any) -> DetectPayload:
     """A request from numpy arrays (or PNG/JPEG bytes) whose pixels stay views of the arrays until it is
-    serialised; checks shapes before anything is sent. Keep the arrays unchanged until the call returns."""
-    rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
-    check_same_size(rgb_part, depth_part)
-    masks = {n: encode_mask(m, n) for n, m in (("workspace_mask", workspace_mask), ("object_mask", object_mask))
-             if m is not None}  # fmt: skip
-    k = normalize_intrinsics(intrinsics)
-    size = rgb_part if rgb_part.height is not None else depth_part
+    serialised; checks shapes before anything is sent. Keep the arrays unchanged until the call returns.
+
+    Takes the arguments of ``detect`` (``depth_scale``, ``request_id``, ``frame_id``, ``stamp``, masks,
+    options) except ``timeout_s``.
+    """
+    return payload_from_frame(encode_frame(rgb, depth, intrinsics, **kwargs))
+
+
+def payload_from_frame(frame: EncodedFrame) -> DetectPayload:
+    """The ``DetectPayload`` of a checked, encoded frame (the pixels stay views)."""
     header = pb.DetectRequest(
-        request_id=request_id,
-        rgb_encoding=_ENCODING[rgb_part.encoding],
-        depth_encoding=_ENCODING[depth_part.encoding],
-        depth_dtype=_DTYPE.get(depth_part.dtype or "uint16", pb.DEPTH_DTYPE_UINT16),
-        height=size.height or 0,
-        width=size.width or 0,
-        depth_scale=float(depth_scale),
-        intrinsics=pb.CameraIntrinsics(**k),
-        options=_options_proto(options, masks),
-        frame_id=frame_id,
-        stamp=float(stamp),
+        request_id=frame.request_id,
+        rgb_encoding=_ENCODING[frame.rgb.encoding],
+        depth_encoding=_ENCODING[frame.depth.encoding],
+        depth_dtype=_DTYPE.get(frame.depth.dtype or "uint16", pb.DEPTH_DTYPE_UINT16),
+        height=frame.size.height or 0,
+        width=frame.size.width or 0,
+        depth_scale=frame.depth_scale,
+        intrinsics=pb.CameraIntrinsics(**frame.intrinsics),
+        options=_options_proto(frame.options, frame.masks),
+        frame_id=frame.frame_id,
+        stamp=frame.stamp,
     )
-    return DetectPayload(header, rgb_part.data, depth_part.data)
+    return DetectPayload(header, frame.rgb.data, frame.depth.data)
 
 
 def build_request(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: Any) -> pb.DetectRequest:
@@ -188,7 +170,7 @@ class _HealthCodec:
         return data[1] if len(data) >= 2 and data[0] == 0x08 else 0
 
 
-class GraspGrpcClient:
+class GraspGrpcClient(BaseGraspClient):
     """Synchronous gRPC client of the e3grasp service.
 
     Args:
@@ -248,12 +230,6 @@ class GraspGrpcClient:
         """Close the channel."""
         self._raw_channel.close()
 
-    def __enter__(self) -> GraspGrpcClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # ----------------------------------------------------------------- health and info
     def health(self, service: str = "", timeout_s: float | None = None) -> str:
         """grpc.health.v1 status of ``service`` ("" = liveness): ``SERVING``, ``NOT_SERVING``, ``UNKNOWN``
@@ -281,35 +257,14 @@ class GraspGrpcClient:
         return json_format.MessageToDict(reply, preserving_proto_field_name=True)
 
     # ----------------------------------------------------------------- detect
-    def detect(
-        self,
-        rgb: ImageLike,
-        depth: ImageLike,
-        intrinsics: Any,
-        *,
-        depth_scale: float = 0.001,
-        timeout_s: float | None = None,
-        request_id: str = "",
-        frame_id: str = "",
-        stamp: float = 0.0,
-        workspace_mask: Any = None,
-        object_mask: Any = None,
-        **options: Any,
-    ) -> DetectResult:
-        """Detect grasps in one frame (same arguments and errors as ``GraspClient.detect``)."""
-        request = build_payload(
-            rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
-            stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
-        )  # fmt: skip
-        return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
-                               timeout_s or self.timeout_s)  # fmt: skip
-
     def detect_request(self, request: pb.DetectRequest | DetectPayload, timeout_s: float | None = None) -> DetectResult:
         """Send a prepared request (a DetectRequest message or a ``build_payload`` result)."""
-        return call_with_retry(lambda remaining: self._detect(request, remaining), self.retry,
-                               timeout_s or self.timeout_s)  # fmt: skip
+        return self._call(request, timeout_s)
 
-    def _detect(self, request: pb.DetectRequest | DetectPayload, remaining_s: float | None) -> DetectResult:
+    def _prepare(self, frame: EncodedFrame) -> DetectPayload:
+        return payload_from_frame(frame)
+
+    def _send(self, request: pb.DetectRequest | DetectPayload, remaining_s: float | None) -> DetectResult:
         try:
             return result_from_proto(self._detect_rpc(request, timeout=remaining_s))
         except grpc.RpcError as err:

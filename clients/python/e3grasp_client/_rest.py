@@ -15,28 +15,13 @@ from typing import Any
 
 import httpx
 
-from e3grasp_client._errors import (
-    DeadlineExceeded,
-    E3GraspError,
-    InvalidRequest,
-    Overloaded,
-    PayloadTooLarge,
-    ServerError,
-    ServerUnavailable,
-)
-from e3grasp_client._frames import (
-    ImageLike,
-    Part,
-    check_same_size,
-    encode_depth,
-    encode_mask,
-    encode_rgb,
-    normalize_intrinsics,
-    normalize_options,
-)
+from e3grasp_client._base import BaseGraspClient
+from e3grasp_client._errors import DeadlineExceeded, E3GraspError, ServerUnavailable
+from e3grasp_client._frames import EncodedFrame, Part
+from e3grasp_client._http_status import raise_for_response
 from e3grasp_client._result import DetectResult
-from e3grasp_client._retry import RetryPolicy, call_with_retry
-from e3grasp_client.grasps import Grasps
+from e3grasp_client._retry import RetryPolicy
+from e3grasp_client.rest_json import result_from_json
 
 TRANSPORTS = ("raw", "multipart", "json")
 _MIME = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
@@ -44,54 +29,7 @@ _MIME = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/j
 CHUNK_BYTES = 256 * 1024
 
 
-def _retry_after(response: httpx.Response) -> float | None:
-    value = response.headers.get("retry-after")
-    try:
-        return float(value) if value is not None else None
-    except ValueError:
-        return None
-
-
-def raise_for_response(response: httpx.Response) -> None:
-    """Map an error response to the client's error tree."""
-    if response.status_code < 400:
-        return
-    try:
-        error = response.json().get("error", {})
-    except (ValueError, AttributeError):
-        error = {}
-    message = str(error.get("message") or response.text[:200] or response.reason_phrase)
-    code, status = error.get("code", ""), response.status_code
-    if status == 413:
-        raise PayloadTooLarge(message)
-    if status == 503:
-        if code == "overloaded":
-            raise Overloaded(message, _retry_after(response))
-        raise ServerUnavailable(message)
-    if status == 504:
-        raise DeadlineExceeded(message)
-    if 400 <= status < 500:
-        raise InvalidRequest(message, error.get("field"))
-    raise ServerError(f"HTTP {status}: {message}")
-
-
-def result_from_json(body: dict[str, Any]) -> DetectResult:
-    """A ``DetectResult`` from the REST response body."""
-    grasps = Grasps.from_dicts(body.get("grasps") or [], frame_id=body.get("frame_id") or "camera")
-    base = body.get("grasps_base")
-    return DetectResult(
-        grasps=grasps,
-        grasps_base=None if base is None else Grasps.from_dicts(base, frame_id=body.get("base_frame_id") or "base"),
-        timings=dict(body.get("timings_ms") or {}),
-        warnings=list(body.get("warnings") or []),
-        model_id=body.get("model_id", ""),
-        request_id=body.get("request_id", ""),
-        stamp=float(body.get("stamp") or 0.0),
-        options=dict(body.get("options") or {}),
-    )
-
-
-class GraspClient:
+class GraspClient(BaseGraspClient):
     """Synchronous REST client of the e3grasp service.
 
     Args:
@@ -130,12 +68,6 @@ class GraspClient:
         """Close the connection pool."""
         self._http.close()
 
-    def __enter__(self) -> GraspClient:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     # ----------------------------------------------------------------- health and info
     def _get(self, path: str, timeout_s: float | None) -> httpx.Response:
         try:
@@ -166,70 +98,28 @@ class GraspClient:
         return response.json()
 
     # ----------------------------------------------------------------- detect
-    def detect(
-        self,
-        rgb: ImageLike,
-        depth: ImageLike,
-        intrinsics: Any,
-        *,
-        depth_scale: float = 0.001,
-        timeout_s: float | None = None,
-        request_id: str = "",
-        frame_id: str = "",
-        stamp: float = 0.0,
-        workspace_mask: Any = None,
-        object_mask: Any = None,
-        **options: Any,
-    ) -> DetectResult:
-        """Detect grasps in one frame.
-
-        Args:
-            rgb: (H, W, 3) uint8 RGB array, or PNG/JPEG bytes.
-            depth: (H, W) uint16 / float32 array in sensor units, or 16-bit PNG bytes.
-            intrinsics: mapping with fx, fy, cx, cy (pixels), or a 3×3 matrix K.
-            depth_scale: metres per depth unit.
-            timeout_s: this call's timeout (default: the client's).
-            request_id, frame_id, stamp: echoed in the result.
-            workspace_mask, object_mask: optional (H, W) masks (non-zero = True) or PNG bytes.
-            **options: detection options: ``top_k``/``max_grasps``, ``min_score``, ``nms_distance``,
-                ``nms_angle_deg``, ``min_width``, ``max_width``, ``collision_check``, ``roi``,
-                ``extrinsics`` (4×4 camera-to-base), ``base_frame_id``; ``workspace="auto"`` (only grasps on
-                things standing on the dominant support surface), ``workspace_box`` (x_min, y_min, z_min,
-                x_max, y_max, z_max in m) with ``workspace_box_frame`` ``"camera"`` or ``"base"``, and
-                ``rank="geometry"`` (network score combined with an antipodal contact score).
-
-        Returns:
-            :class:`DetectResult` (``.grasps``, ``.timings``, ``.warnings``, ``.model_id``).
-
-        Raises:
-            InvalidRequest: bad input (``.field`` names it), before sending when the client can tell.
-            PayloadTooLarge, Overloaded, DeadlineExceeded, ServerUnavailable, ServerError.
-        """
-        rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
-        check_same_size(rgb_part, depth_part)
-        masks = {n: encode_mask(m, n) for n, m in (("workspace_mask", workspace_mask), ("object_mask", object_mask))
-                 if m is not None}  # fmt: skip
+    def _prepare(self, frame: EncodedFrame) -> RequestBody:
         meta: dict[str, Any] = {
-            "intrinsics": normalize_intrinsics(intrinsics),
-            "depth_scale": float(depth_scale),
-            "rgb_encoding": rgb_part.encoding,
-            "depth_encoding": depth_part.encoding,
-            "options": normalize_options(options),
-            "request_id": request_id,
-            "frame_id": frame_id,
-            "stamp": float(stamp),
+            "intrinsics": frame.intrinsics,
+            "depth_scale": frame.depth_scale,
+            "rgb_encoding": frame.rgb.encoding,
+            "depth_encoding": frame.depth.encoding,
+            "options": frame.options,
+            "request_id": frame.request_id,
+            "frame_id": frame.frame_id,
+            "stamp": frame.stamp,
         }
-        size = rgb_part if rgb_part.height is not None else depth_part
-        if size.height is not None:
-            meta["height"], meta["width"] = size.height, size.width
-        if depth_part.dtype is not None:
-            meta["depth_dtype"] = depth_part.dtype
-        for name, part in masks.items():
+        if frame.size.height is not None:
+            meta["height"], meta["width"] = frame.size.height, frame.size.width
+        if frame.depth.dtype is not None:
+            meta["depth_dtype"] = frame.depth.dtype
+        for name, part in frame.masks.items():
             meta[f"{name}_encoding"] = part.encoding
         build = {"raw": self._raw_body, "multipart": self._multipart_body, "json": self._json_body}[self.transport]
-        body = build(meta, rgb_part, depth_part, masks)
-        return call_with_retry(lambda remaining: self._post(body, remaining), self.retry,
-                               timeout_s or self.timeout_s)  # fmt: skip
+        return build(meta, frame.rgb, frame.depth, frame.masks)
+
+    def _send(self, request: RequestBody, remaining_s: float | None) -> DetectResult:
+        return self._post(request, remaining_s)
 
     def _post(self, body: RequestBody, remaining_s: float | None) -> DetectResult:
         headers = {**body.headers, "Content-Length": str(body.length)}

@@ -22,6 +22,7 @@ import numpy as np
 from e3grasp_client._errors import E3GraspError, InvalidRequest
 from e3grasp_client._result import DetectResult
 from e3grasp_client.overlay import write_overlay
+from e3grasp_client.rest_json import detection_json
 
 
 def read_intrinsics(path: Path) -> dict[str, Any]:
@@ -52,17 +53,17 @@ def read_payload(path: Path, field: str) -> Any:
 
 
 def result_json(result: DetectResult) -> dict[str, Any]:
-    """The JSON document printed / written (REST field names)."""
-    out: dict[str, Any] = {
-        "model_id": result.model_id,
-        "request_id": result.request_id,
-        "grasps": result.grasps.to_dicts(),
-        "timings_ms": result.timings,
-        "warnings": result.warnings,
-    }
-    if result.grasps_base is not None:
-        out["grasps_base"] = result.grasps_base.to_dicts()
-    return out
+    """The JSON document printed / written: the REST response body (``rest_json.detection_json``)."""
+    return detection_json(
+        result.grasps,
+        model_id=result.model_id,
+        timings_ms=result.timings,
+        warnings=result.warnings,
+        options=result.options,
+        grasps_base=result.grasps_base,
+        request_id=result.request_id,
+        stamp=result.stamp,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
