@@ -1,13 +1,15 @@
-"""Pure proto ↔ domain conversions and the one gRPC status mapping of service errors."""
+"""Pure proto ↔ domain conversions (frames in; responses, ModelInfo, stream errors out) and the one gRPC
+status mapping of service errors. ``Grasps`` ↔ ``Grasp`` messages is ``e3grasp_client.wire``'s."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import grpc
 from e3grasp_client.wire import Buffer, DetectPayload, grasps_to_proto, pb
 from google.protobuf import json_format, struct_pb2
 
+from service.config import ServiceSettings
 from service.core import DetectOutcome
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.frames import RawFrame
@@ -119,6 +121,33 @@ def outcome_to_proto(outcome: DetectOutcome, model_id: str) -> pb.DetectResponse
         response.base_frame_id = result.grasps_base.frame_id
         response.grasps_base.extend(grasps_to_proto(result.grasps_base))
     return response
+
+
+def model_info_to_proto(info: dict[str, Any], model_id: str, settings: ServiceSettings) -> pb.ModelInfo:
+    """The ModelInfo reply: ``GraspService.info()`` in ``info`` plus the fields a client reads directly."""
+    size = info.get("input_size") or (0, 0)
+    return pb.ModelInfo(
+        model_id=model_id,
+        variant=str(info.get("variant", "")),
+        input_width=int(size[0]),
+        input_height=int(size[1]),
+        max_batch_size=settings.max_batch_size,
+        max_request_bytes=settings.max_request_bytes,
+        info=to_struct(cast(dict[str, Any], _jsonable(info))),
+    )
+
+
+def _jsonable(value: object) -> object:
+    """Tuples → lists, numbers → float, so Struct accepts the info dict."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (int, float)):
+        return float(value)
+    return str(value)
 
 
 def status_for(exc: ServiceError) -> tuple[grpc.StatusCode, str, tuple[tuple[str, str], ...]]:

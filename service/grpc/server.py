@@ -7,13 +7,13 @@ readiness (SERVING after warm-up, NOT_SERVING while warming up or draining), as 
 from __future__ import annotations
 
 import grpc
-from e3grasp_client.wire import SERVICE_NAME
+from e3grasp_client.wire import SERVICE_NAME, decode_request, pb
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1.health import aio as health_aio
 
 from service.config import ServiceSettings
 from service.core import GraspService
-from service.grpc.servicer import GraspDetectionServicer, add_servicer
+from service.grpc.servicer import GraspDetectionServicer
 from service.security import grpc_interceptors, grpc_server_credentials
 
 READINESS_SERVICE = SERVICE_NAME
@@ -65,3 +65,25 @@ class GrpcServer:
         """Health NOT_SERVING, refuse new RPCs, let in-flight ones finish within ``grace_s``."""
         await self.health.enter_graceful_shutdown()
         await self.server.stop(grace_s)
+
+
+def add_servicer(servicer: GraspDetectionServicer, server: grpc.aio.Server) -> None:
+    """Register the service like the generated ``add_GraspDetectionServicer_to_server``, except that
+    Detect and DetectStream requests are parsed by ``decode_request`` (pixels stay views of the received
+    buffer: two 4.6 MB copies fewer per 1280x720 frame)."""
+    detect_response = pb.DetectResponse.SerializeToString
+    handlers = {
+        "Detect": grpc.unary_unary_rpc_method_handler(
+            servicer.Detect, request_deserializer=decode_request, response_serializer=detect_response
+        ),
+        "DetectStream": grpc.stream_stream_rpc_method_handler(
+            servicer.DetectStream, request_deserializer=decode_request, response_serializer=detect_response
+        ),
+        "GetModelInfo": grpc.unary_unary_rpc_method_handler(
+            servicer.GetModelInfo,
+            request_deserializer=pb.GetModelInfoRequest.FromString,
+            response_serializer=pb.ModelInfo.SerializeToString,
+        ),
+    }
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),))
+    server.add_registered_method_handlers(SERVICE_NAME, handlers)

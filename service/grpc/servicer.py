@@ -5,14 +5,13 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import AsyncIterator
-from typing import Any, cast
 
 import grpc
-from e3grasp_client.wire import SERVICE_NAME, DetectPayload, decode_request, pb, pb_grpc
+from e3grasp_client.wire import DetectPayload, pb, pb_grpc
 
 from service.core import GraspService
 from service.errors import ServiceError
-from service.grpc.convert import error_to_proto, frame_from_proto, outcome_to_proto, status_for, to_struct
+from service.grpc.convert import error_to_proto, frame_from_proto, model_info_to_proto, outcome_to_proto, status_for
 from service.tracking import StreamTracking, TrackerRegistry
 
 UNARY_TRACK_WARNING = "options.track ignored: tracking is a DetectStream feature (a unary call is one frame)"
@@ -113,51 +112,6 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
 
     async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
         started = time.perf_counter()
-        info = self.service.info()
-        size = info.get("input_size") or (0, 0)
-        reply = pb.ModelInfo(
-            model_id=self.service.model_id,
-            variant=str(info.get("variant", "")),
-            input_width=int(size[0]),
-            input_height=int(size[1]),
-            max_batch_size=self.service.settings.max_batch_size,
-            max_request_bytes=self.service.settings.max_request_bytes,
-            info=to_struct(cast(dict[str, Any], _jsonable(info))),
-        )
+        reply = model_info_to_proto(self.service.info(), self.service.model_id, self.service.settings)
         self._observe("GetModelInfo", grpc.StatusCode.OK, started)
         return reply
-
-
-def add_servicer(servicer: GraspDetectionServicer, server: grpc.aio.Server) -> None:
-    """Register the service like the generated ``add_GraspDetectionServicer_to_server``, except that
-    Detect and DetectStream requests are parsed by ``decode_request`` (pixels stay views of the received
-    buffer: two 4.6 MB copies fewer per 1280x720 frame)."""
-    detect_response = pb.DetectResponse.SerializeToString
-    handlers = {
-        "Detect": grpc.unary_unary_rpc_method_handler(
-            servicer.Detect, request_deserializer=decode_request, response_serializer=detect_response
-        ),
-        "DetectStream": grpc.stream_stream_rpc_method_handler(
-            servicer.DetectStream, request_deserializer=decode_request, response_serializer=detect_response
-        ),
-        "GetModelInfo": grpc.unary_unary_rpc_method_handler(
-            servicer.GetModelInfo,
-            request_deserializer=pb.GetModelInfoRequest.FromString,
-            response_serializer=pb.ModelInfo.SerializeToString,
-        ),
-    }
-    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),))
-    server.add_registered_method_handlers(SERVICE_NAME, handlers)
-
-
-def _jsonable(value: object) -> object:
-    """Tuples → lists, numbers → float, so Struct accepts the info dict."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, bool) or value is None or isinstance(value, str):
-        return value
-    if isinstance(value, (int, float)):
-        return float(value)
-    return str(value)

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from e3grasp_client._errors import E3GraspError, InvalidRequest
+from e3grasp_client._frames import normalize_intrinsics
 from e3grasp_client._result import DetectResult
 from e3grasp_client.overlay import write_overlay
 from e3grasp_client.rest_json import detection_json
@@ -33,13 +34,7 @@ def read_intrinsics(path: Path) -> dict[str, Any]:
         raise InvalidRequest(f"intrinsics: cannot read {path}: {err}", "intrinsics") from None
     if not isinstance(data, dict):
         raise InvalidRequest(f"intrinsics: {path} must hold a JSON object", "intrinsics")
-    if "fx" not in data and "K" in data:
-        k = data["K"]
-        data = {**data, "fx": k[0][0], "fy": k[1][1], "cx": k[0][2], "cy": k[1][2]}
-    missing = [key for key in ("fx", "fy", "cx", "cy") if key not in data]
-    if missing:
-        raise InvalidRequest(f"intrinsics.{missing[0]}: required in {path}", f"intrinsics.{missing[0]}")
-    return data
+    return {**data, **normalize_intrinsics(data)}  # fx, fy, cx, cy filled in from K when needed
 
 
 def read_payload(path: Path, field: str) -> Any:
