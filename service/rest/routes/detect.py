@@ -11,6 +11,7 @@ from service.rest.schemas import DETECT_BODY_DOC, ERROR_RESPONSES, DetectRespons
 
 router = APIRouter(prefix="/v1", tags=["grasps"])
 
+
 @router.post(
     "/grasps",
     response_model=DetectResponse,
