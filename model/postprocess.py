@@ -16,7 +16,7 @@ from model.antipodal import combine_scores, contact_scores
 from model.geometry import depth_to_points, project_points
 from model.gripper import GripperGeometry, grasp_collisions
 from model.types import CameraIntrinsics, DetectOptions, InputError
-from model.workspace import auto_workspace, base_up_in_camera, box_keep
+from model.workspace import MIN_AUTO_GRASPS, auto_workspace, base_up_in_camera, box_keep
 
 # Observed clouds are voxelised at this size before the collision check: 5 mm keeps thin objects and
 # makes the empty check independent of the camera's resolution.
@@ -137,7 +137,31 @@ def postprocess(
             if mask is not None:
                 keep &= _pixel_mask_keep(uv, mask)
         g = g[keep]
-    g = apply_workspace(g, depth_m, intrinsics, options, warnings)
+    g, elsewhere = split_workspace(g, depth_m, intrinsics, options, warnings)
+    kept = _check_and_rank(g, depth_m, intrinsics, options, gripper)
+    if len(elsewhere) and len(kept) < min(MIN_AUTO_GRASPS, options.max_grasps):
+        # workspace="auto" must never leave the robot without an answer: the rest of the view follows.
+        extra = _check_and_rank(elsewhere, depth_m, intrinsics, options, gripper)
+        if len(extra):
+            merged = Grasps.concatenate([kept, extra])
+            priority = merged[np.arange(len(merged))]
+            priority.scores = np.arange(len(merged), 0, -1, dtype=np.float64)  # kept first, each part by score
+            merged = merged[np.sort(grasp_nms(priority, options.nms_distance, options.nms_angle_deg))]
+            n_kept = len(kept)
+            kept = merged[: options.max_grasps]
+            if warnings is not None:
+                warnings.append(
+                    f"workspace auto: {n_kept} grasp(s) on things standing on the support surface within its "
+                    f"extent (things touching the image border do not count); {len(kept) - n_kept} grasp(s) "
+                    "from the rest of the view follow them"
+                )
+    return kept
+
+
+def _check_and_rank(
+    g: Grasps, depth_m: np.ndarray, intrinsics: CameraIntrinsics, options: DetectOptions, gripper: GripperGeometry
+) -> Grasps:
+    """Collision/empty check of the best candidates, optional geometric ranking, NMS and top-k."""
     # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
     # only the best candidates, enough to fill max_grasps several times over after NMS.
     limit = max(CANDIDATES_PER_RESULT * options.max_grasps, MIN_CANDIDATES)
@@ -160,13 +184,13 @@ def postprocess(
     return g[: options.max_grasps]
 
 
-def apply_workspace(
+def split_workspace(
     grasps: Grasps,
     depth_m: np.ndarray,
     intrinsics: CameraIntrinsics,
     options: DetectOptions,
     warnings: list[str] | None = None,
-) -> Grasps:
+) -> tuple[Grasps, Grasps]:
     """The metric workspace filters: ``options.workspace_box`` and ``options.workspace == "auto"``.
 
     Args:
@@ -177,7 +201,9 @@ def apply_workspace(
         warnings: a note is appended when ``auto`` finds no support plane (then every grasp is kept).
 
     Returns:
-        The grasps that pass.
+        (inside, elsewhere): the grasps that pass, and those that pass the box but not ``auto`` (empty
+        unless ``auto`` found a support plane). The box is a hard limit; ``auto`` is a heuristic, so its
+        rejects are what the caller falls back on (:data:`model.workspace.MIN_AUTO_GRASPS`).
     """
     g = grasps
     if len(g) and options.workspace_box is not None:
@@ -189,8 +215,31 @@ def apply_workspace(
             if warnings is not None:
                 warnings.append("workspace auto: no dominant support plane found; no grasp was dropped")
         else:
-            g = g[workspace.keep(g)]
-    return g
+            keep = workspace.keep(g)
+            return g[keep], g[~keep]
+    return g, g[np.zeros(len(g), dtype=bool)]
+
+
+def apply_workspace(
+    grasps: Grasps,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    options: DetectOptions,
+    warnings: list[str] | None = None,
+) -> Grasps:
+    """:func:`split_workspace`, keeping every candidate when ``auto`` would leave fewer than
+    :data:`model.workspace.MIN_AUTO_GRASPS` of them (with a warning). Used before a caller's own checks
+    (the analytic baseline); :func:`postprocess` instead appends the rest after its checked survivors.
+    """
+    inside, elsewhere = split_workspace(grasps, depth_m, intrinsics, options, warnings)
+    if len(elsewhere) and len(inside) < MIN_AUTO_GRASPS:
+        if warnings is not None:
+            warnings.append(
+                f"workspace auto: {len(inside)} candidate(s) on things standing on the support surface within "
+                "its extent (things touching the image border do not count); no candidate was dropped"
+            )
+        return Grasps.concatenate([inside, elsewhere])
+    return inside
 
 
 def check_source_mask_shapes(options: DetectOptions, source_size: tuple[int, int]) -> None:

@@ -72,11 +72,12 @@ class DetectOptions:
         roi: optional (u_min, v_min, u_max, v_max) box in input-image pixels; grasp centres outside drop.
         workspace_mask: optional (H, W) bool array of the input image; False pixels are ignored.
         object_mask: optional (H, W) bool array; grasp centres must land on True pixels.
-        workspace: ``"none"`` (default) keeps grasps anywhere; ``"auto"`` finds the dominant support surface
-            (a table or a bin floor) by RANSAC on the observed cloud and keeps grasps on things standing on
-            it within its extent (:mod:`model.workspace`); with no such plane a warning is added and every
-            grasp is kept. On the real frames (``e3grasp bench real``) auto lifts top-1 good from 2 to 9 of
-            10 on the gqcnn robot-cell frames and keeps 10 of 10 on nvlabs.
+        workspace: ``"auto"`` (default) finds the dominant support surface (a table or a bin floor) by
+            RANSAC on the observed cloud and keeps grasps on things standing on it within its extent
+            (:mod:`model.workspace`); with no such plane a warning is added and every grasp is kept, and when
+            no grasp is left on the surface the rest of the view follows (warning), so it never empties an
+            answer. ``"none"`` keeps grasps anywhere. On the real frames (``e3grasp bench real``) auto lifts
+            top-1 good from 2 to 9 of 10 on the gqcnn robot-cell frames and keeps 10 of 10 on nvlabs.
         workspace_box: optional (x_min, y_min, z_min, x_max, y_max, z_max) box in metres; grasp centres
             outside it drop.
         workspace_box_frame: ``"camera"`` or ``"base"`` (needs ``extrinsics``): the frame of ``workspace_box``.
@@ -98,7 +99,7 @@ class DetectOptions:
     roi: tuple[float, float, float, float] | None = None
     workspace_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
     object_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
-    workspace: str = "none"
+    workspace: str = "auto"
     workspace_box: tuple[float, float, float, float, float, float] | None = None
     workspace_box_frame: str = "camera"
     rank: str = "model"

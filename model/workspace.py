@@ -1,7 +1,8 @@
 """Workspace filters of post-processing: a metric ROI box and ``workspace="auto"`` (the support surface).
 
 A robot cell shows much more than the objects to pick: the robot's own fingers, bin walls, shelves, the
-floor beyond the table. ``auto`` keeps only grasps on things standing on the dominant support surface:
+floor beyond the table. ``auto`` (the default of :class:`model.types.DetectOptions`) keeps only grasps on
+things standing on the dominant support surface:
 
 1. RANSAC finds the plane holding most of the observed points within :data:`SUPPORT_BAND_M` (a table
    or a bin floor). With extrinsics the plane must face the base frame's +z within
@@ -16,9 +17,15 @@ floor beyond the table. ``auto`` keeps only grasps on things standing on the dom
    arm, bin walls and shelves do. A thing smaller than :data:`MIN_THING_AREA_M2` (2 cm × 2 cm, the
    jaw's finger height squared, as the area its pixels cover at their depth) is sensor debris, such as
    the islands that hole-filling leaves along a silhouette, not something to pick.
-4. A grasp is kept when its centre stands at least :data:`ABOVE_PLANE_M` above the plane (on the
-   camera's side), its foot point on the plane lies inside the hull grown by :data:`EXTENT_MARGIN_M`, and
-   its centre's pixel is on (within :data:`THING_DILATE_PX` of) a thing standing on the surface.
+4. A grasp is kept when its centre's pixel is on (within :data:`THING_DILATE_PX` of) a thing standing on
+   the surface, the centre stands at least :data:`ABOVE_PLANE_M` above the plane (on the camera's side)
+   and its foot point on the plane lies inside the hull grown by :data:`EXTENT_MARGIN_M`.
+5. Fail-safe: ``auto`` is a heuristic and must never leave a robot without an answer. With no support
+   plane every grasp is kept (warning). When fewer than :data:`MIN_AUTO_GRASPS` (1) grasps survive on the
+   surface after the collision check and NMS, :func:`model.postprocess.postprocess` appends the checked
+   grasps from the rest of the view after them, each part in score order (warning naming why). This is
+   what saves a pile or a bin wall with objects leaning on it that reaches the image edge: the border
+   rule counts it as leaving the view.
 
 The thresholds are physical, not fitted to frames: structured-light and active-stereo depth of a table
 at 0.4–1 m is flat to a few mm, so a 1 cm band holds the table and little else; a grasp centre sits
@@ -26,6 +33,35 @@ inside the object it closes on, at least ~1 cm above the table for anything a pa
 the margin lets an object overhang the visible table edge by a few cm (its own footprint hides the
 table under it); a 2 cm depth jump between neighbouring pixels is an occlusion edge, not a surface.
 This is AnyGrasp's ``lims`` found from the frame instead of set by hand. Pure numpy and OpenCV.
+
+The border rule was kept, not relaxed. Keeping border things that stand mostly within the extent and are
+no taller than a pickable object (≤ 0.3 m, ≤ half the camera's height), or that meet the surface along a
+seam with no depth jump, was tried: in the gqcnn robot cell the robot's fingers at the image's lower edge
+stand 14 cm above the board, entirely over its extent, and hole-filled depth joins them to the board
+without a jump, so each of those rules keeps them (auto then kept ~300 of 512 candidates instead of
+16–161). No physical criterion found separates them from a pile at the edge, so the fail-safe above
+carries the safety instead.
+
+Cost. The plane is fitted on a map at most :data:`PLANE_WIDTH_PX` wide: preemptive RANSAC scores all
+hypotheses in one matrix product on a strided sample of the valid points, the extent's hull is taken
+from the outline of the inlier region. The things are found on a map at most :data:`WORK_WIDTH_PX`
+wide (the service's ~320-px collision cloud as it is); the extent test is a vectorised convex-polygon
+test. Measured on the postprocess inputs of the 20 real frames cropped to 16:9 and upscaled to
+1280×720 (the 320×180 cloud the detector passes), ``auto_workspace`` + ``keep``, the previous
+implementation and this one interleaved A/B in one process, 2 CPU cores shared with a training job
+(load average ~7–10), 120 calls each: p50 48.5 → 4.3 ms (ratio 0.088; p90 91 → 10 ms); on the native
+640×480 frames (320×240 cloud) 61.1 → 6.9 ms (0.11). In the detector on those 1280×720 frames, ``none``
+and ``auto`` interleaved: the postprocess stage goes 39.4 → 43.6 ms p50 (+4.2 ms; fewer candidates
+reach the collision check). Decisions are unchanged: on the same inputs both implementations keep the
+same candidates but one (of 512) on one frame. Under that load 4.3 ms is above the 3 ms goal of issues
+12/13; it was not measured on an idle machine.
+
+Decision: ``auto`` is the default. ``e3grasp bench real --variants model,model+auto --no-baseline``
+(shipped weights, top-1 good / good share of the top 10, same before and after this rewrite):
+gqcnn robot cell 2/10, 12 % (``none``) → 9/10, 45 % (``auto``); nvlabs tabletop 10/10, 95 % → 10/10,
+97 %. On the same frames cropped to 16:9 at 1280×720 the object of 3 nvlabs frames reaches the crop's
+edge and the filter alone keeps none of 512 candidates; the fail-safe returns the ``none`` answer with a
+warning instead of an empty one. Synthetic AP (``training/evaluate.py``) stays on ``workspace="none"``.
 """
 
 from __future__ import annotations
@@ -37,18 +73,19 @@ import cv2
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
-from model.geometry import depth_to_points
 from model.types import CameraIntrinsics
 
 __all__ = [
     "ABOVE_PLANE_M",
     "EXTENT_MARGIN_M",
+    "MIN_AUTO_GRASPS",
     "AutoWorkspace",
     "SupportPlane",
     "auto_workspace",
     "base_up_in_camera",
     "box_keep",
     "fit_support_plane",
+    "standing_things",
 ]
 
 SUPPORT_BAND_M = 0.01
@@ -61,8 +98,42 @@ DEPTH_JUMP_M = 0.02
 THING_DILATE_PX = 3
 MIN_THING_AREA_M2 = 0.02 * 0.02
 BORDER_PX = 2
+# Fewer grasps than this on the support surface: the rest of the view is appended after them (warning).
+MIN_AUTO_GRASPS = 1
 RANSAC_ITERATIONS = 200
-RANSAC_SAMPLE = 3000
+RANSAC_SAMPLE = 2048
+RANSAC_PRESCORE = 512
+RANSAC_FINALISTS = 8
+# Working resolution: the plane fit and the connected components run on every s-th pixel, s chosen so the
+# map is at most this wide (the service already passes a ~320-px-wide cloud, so s = 1 there).
+WORK_WIDTH_PX = 320
+PLANE_WIDTH_PX = 160
+BORDER_SAMPLES = 4096
+REFINE_SAMPLE = 4096
+
+
+def _inside_convex(coords: np.ndarray, hull: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) bool: 2-D points within ``margin`` of a convex polygon (inside it, or closer than ``margin``).
+
+    Vectorised over points × edges; equals ``cv2.pointPolygonTest(hull, p, True) >= -margin``.
+    """
+    p = np.asarray(coords, dtype=np.float64).reshape(-1, 2)
+    v = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
+    if len(p) == 0 or len(v) == 0:
+        return np.zeros(len(p), dtype=bool)
+    e = np.roll(v, -1, axis=0) - v  # (K, 2) edge k from v[k] to v[k + 1]
+    inside = np.zeros(len(p), dtype=bool)
+    if len(v) >= 3:
+        area2 = float((v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]).sum())
+        # Inside a convex polygon: on the inner side of every edge (the side of its orientation).
+        cross = np.subtract.outer(p[:, 1], v[:, 1]) * e[:, 0] - np.subtract.outer(p[:, 0], v[:, 0]) * e[:, 1]
+        inside = np.all(cross * math.copysign(1.0, area2) >= 0, axis=1)
+    out = np.flatnonzero(~inside)
+    if len(out):
+        rel = p[out, None, :] - v[None, :, :]  # (M, K, 2)
+        t = np.clip((rel * e).sum(-1) / np.maximum((e**2).sum(1), 1e-18), 0.0, 1.0)
+        inside[out] = ((rel - t[..., None] * e) ** 2).sum(-1).min(1) <= margin * margin
+    return inside
 
 
 @dataclass(frozen=True)
@@ -91,9 +162,8 @@ class SupportPlane:
 
     def inside_extent(self, points: np.ndarray, margin: float = EXTENT_MARGIN_M) -> np.ndarray:
         """(N,) bool: the points' foot points on the plane lie within the hull grown by ``margin``."""
-        coords = ((np.asarray(points, dtype=np.float64) - self.origin) @ self.basis.T).astype(np.float32)
-        contour = self.hull.astype(np.float32).reshape(-1, 1, 2)
-        return np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True) >= -margin for x, y in coords])
+        coords = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin) @ self.basis.T
+        return _inside_convex(coords, self.hull, margin)
 
     def supports(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the points stand on this surface (above it by ``ABOVE_PLANE_M``, within its extent)."""
@@ -112,26 +182,121 @@ def base_up_in_camera(extrinsics: np.ndarray | None) -> np.ndarray | None:
     return np.asarray(extrinsics, dtype=np.float64)[2, :3].copy()
 
 
+@dataclass(frozen=True)
+class _WorkMap:
+    """A depth image at the working resolution with its pixel rays: point = depth · ray."""
+
+    depth: np.ndarray  # (h, w) float32 m, 0 = invalid
+    intrinsics: CameraIntrinsics
+    ray_x: np.ndarray  # (w,) (u − cx) / fx
+    ray_y: np.ndarray  # (h,) (v − cy) / fy
+
+    @classmethod
+    def of(cls, depth_m: np.ndarray, intrinsics: CameraIntrinsics, max_width: int = WORK_WIDTH_PX) -> _WorkMap:
+        h, w = depth_m.shape
+        s = max(1, math.ceil(w / max_width))
+        k = intrinsics
+        if s > 1:
+            depth_m = depth_m[::s, ::s]
+            # Pixel (i, j) of the subsampled image is pixel (s·i, s·j) of the original.
+            k = CameraIntrinsics(k.fx / s, k.fy / s, k.cx / s, k.cy / s)
+        depth = np.asarray(depth_m, dtype=np.float32)
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
+        ray_x = ((np.arange(depth.shape[1], dtype=np.float64) - k.cx) / k.fx).astype(np.float32)
+        ray_y = ((np.arange(depth.shape[0], dtype=np.float64) - k.cy) / k.fy).astype(np.float32)
+        return cls(depth, k, ray_x, ray_y)
+
+    def points(self, flat_index: np.ndarray) -> np.ndarray:
+        """(N, 3) float64 camera points of flat pixel indices."""
+        w = self.depth.shape[1]
+        v, u = np.divmod(flat_index, w)
+        z = self.depth.ravel()[flat_index].astype(np.float64)
+        return np.stack([self.ray_x[u] * z, self.ray_y[v] * z, z], axis=1)
+
+    def height(self, normal: np.ndarray, offset: float) -> np.ndarray:
+        """(h, w) float32 signed height above the plane n·p + offset = 0 (meaningless where depth is 0)."""
+        n = np.asarray(normal, dtype=np.float32)
+        ray_dot_n = self.ray_y[:, None] * n[1] + (self.ray_x[None, :] * n[0] + n[2])
+        return self.depth * ray_dot_n + np.float32(offset)
+
+
 def _ransac_plane(
     points: np.ndarray, up: np.ndarray | None, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(normal, point) of the plane with most points within the band; None if no hypothesis qualifies."""
-    sample = points[rng.choice(len(points), size=min(len(points), RANSAC_SAMPLE), replace=False)]
-    min_cos = math.cos(math.radians(MAX_TILT_FROM_UP_DEG))
-    best_count, best = 0, None
-    for _ in range(RANSAC_ITERATIONS):
-        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
-        normal = np.cross(b - a, c - a)
-        length = np.linalg.norm(normal)
-        if length < 1e-9:
-            continue
-        normal = normal / length
-        if up is not None and abs(float(normal @ up)) < min_cos:
-            continue
-        count = int(np.count_nonzero(np.abs((sample - a) @ normal) < SUPPORT_BAND_M))
-        if count > best_count:
-            best_count, best = count, (normal, a)
-    return best
+    """(normal, point) of the plane with most points within the band; None if no hypothesis qualifies.
+
+    Preemptive RANSAC: all ``RANSAC_ITERATIONS`` hypotheses are scored at once on ``RANSAC_PRESCORE``
+    points (one matrix product), the ``RANSAC_FINALISTS`` best again on up to ``RANSAC_SAMPLE`` points.
+    """
+    if len(points) > RANSAC_SAMPLE:
+        points = points[np.linspace(0, len(points) - 1, RANSAC_SAMPLE).astype(np.int64)]
+    sample = points.astype(np.float32)
+    triplets = sample[rng.integers(0, len(sample), size=(RANSAC_ITERATIONS, 3))]
+    a, b, c = triplets[:, 0], triplets[:, 1], triplets[:, 2]
+    normals = np.cross(b - a, c - a)
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-9
+    normals = normals / np.maximum(length, 1e-30)[:, None]
+    if up is not None:
+        ok &= np.abs(normals @ np.asarray(up, dtype=np.float32)) >= math.cos(math.radians(MAX_TILT_FROM_UP_DEG))
+    if not ok.any():
+        return None
+    normals, a = normals[ok], a[ok]
+    offsets = (a * normals).sum(1)
+    pre = sample[:: max(1, len(sample) // RANSAC_PRESCORE)]
+    counts = np.count_nonzero(np.abs(pre @ normals.T - offsets) < SUPPORT_BAND_M, axis=0)
+    finalists = np.argsort(-counts, kind="stable")[:RANSAC_FINALISTS]
+    counts = np.count_nonzero(np.abs(sample @ normals[finalists].T - offsets[finalists]) < SUPPORT_BAND_M, axis=0)
+    best = int(finalists[int(np.argmax(counts))])
+    if counts.max() == 0:
+        return None
+    return normals[best].astype(np.float64), a[best].astype(np.float64)
+
+
+def _fit(work: _WorkMap, up: np.ndarray | None, seed: int) -> SupportPlane | None:
+    depth = work.depth
+    valid = depth > 0
+    n_valid = int(np.count_nonzero(valid))
+    if n_valid < MIN_SUPPORT_POINTS:
+        return None
+    valid_index = np.flatnonzero(valid)
+    if len(valid_index) > RANSAC_SAMPLE:
+        valid_index = valid_index[np.linspace(0, len(valid_index) - 1, RANSAC_SAMPLE).astype(np.int64)]
+    hypothesis = _ransac_plane(work.points(valid_index), up, np.random.default_rng(seed))
+    if hypothesis is None:
+        return None
+    normal, a = hypothesis
+    inlier_map = valid & (np.abs(work.height(normal, -float(normal @ a))) < SUPPORT_BAND_M)
+    # The extent is one connected surface: the largest region of inlier pixels after a small opening.
+    opened = cv2.morphologyEx(inlier_map.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    if count < 2:
+        return None
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    region_mask = labels == largest
+    region_index = np.flatnonzero(region_mask)
+    if len(region_index) < max(MIN_SUPPORT_POINTS, MIN_SUPPORT_FRACTION * n_valid):
+        return None
+    n_region = len(region_index)
+    if n_region > REFINE_SAMPLE:
+        region_index = region_index[np.linspace(0, n_region - 1, REFINE_SAMPLE).astype(np.int64)]
+    region = work.points(region_index)
+    origin = region.mean(axis=0)
+    centred = region - origin
+    _, vectors = np.linalg.eigh(centred.T @ centred)  # ascending eigenvalues: the normal is the first
+    refined = vectors[:, 0]
+    offset = -float(refined @ origin)
+    if offset < 0:  # the camera (the origin of the camera frame) is on the + side
+        refined, offset = -refined, -offset
+    basis = np.stack([vectors[:, 2], vectors[:, 1]])
+    # The hull of a pixel region is the hull of its outer contour (the plane's image is a projective map).
+    contours, _ = cv2.findContours(region_mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    w = depth.shape[1]
+    outline = np.concatenate([cnt.reshape(-1, 2) for cnt in contours])
+    outline_points = work.points(outline[:, 1].astype(np.int64) * w + outline[:, 0])
+    coords = ((outline_points - origin) @ basis.T).astype(np.float32)
+    hull = cv2.convexHull(coords).reshape(-1, 2).astype(np.float64)
+    return SupportPlane(refined, offset, origin, basis, hull, n_region / n_valid)
 
 
 def fit_support_plane(
@@ -149,37 +314,47 @@ def fit_support_plane(
         A :class:`SupportPlane`, or None when no plane holds ``MIN_SUPPORT_FRACTION`` of the valid points
         in one connected region.
     """
-    depth = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(np.float64)
-    valid = depth > 0
-    n_valid = int(np.count_nonzero(valid))
-    if n_valid < MIN_SUPPORT_POINTS:
-        return None
-    k = intrinsics
-    point_map = depth_to_points(depth, k.fx, k.fy, k.cx, k.cy)
-    points = point_map[valid]
-    hypothesis = _ransac_plane(points, up, np.random.default_rng(seed))
-    if hypothesis is None:
-        return None
-    normal, a = hypothesis
-    inlier_map = valid & (np.abs((point_map - a) @ normal) < SUPPORT_BAND_M)
-    # The extent is one connected surface: the largest region of inlier pixels after a small opening.
-    opened = cv2.morphologyEx(inlier_map.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    return _fit(_WorkMap.of(depth_m, intrinsics, PLANE_WIDTH_PX), up, seed)
+
+
+def _standing(work: _WorkMap, plane: SupportPlane) -> np.ndarray:
+    depth = work.depth
+    k = work.intrinsics
+    height = work.height(plane.normal, plane.offset)
+    above = (depth > 0) & (height > ABOVE_PLANE_M)
+    # Occlusion edges: where a 4-neighbour is nearer by more than the jump (an invalid one counts as nearer),
+    # this pixel is the occluded surface's rim; dropping it (not the nearer one) cuts the two surfaces apart
+    # and keeps the nearer whole. The nearest of the pixel and its 4-neighbours is a cross-shaped erosion.
+    nearest = cv2.erode(depth, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
+    edge = depth - nearest > DEPTH_JUMP_M
+    count, labels = cv2.connectedComponents((above & ~edge).astype(np.uint8), connectivity=4)
     if count < 2:
-        return None
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    region = point_map[labels == largest]
-    if len(region) < max(MIN_SUPPORT_POINTS, MIN_SUPPORT_FRACTION * n_valid):
-        return None
-    origin = region.mean(axis=0)
-    _, _, vt = np.linalg.svd(region - origin, full_matrices=False)
-    refined = vt[2]
-    offset = -float(refined @ origin)
-    if offset < 0:  # the camera (the origin of the camera frame) is on the + side
-        refined, offset = -refined, -offset
-    basis = vt[:2]
-    hull = cv2.convexHull(((region - origin) @ basis.T).astype(np.float32)).reshape(-1, 2)
-    return SupportPlane(refined, offset, origin, basis, hull.astype(np.float64), len(region) / n_valid)
+        return np.zeros(depth.shape, dtype=bool)
+    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth.
+    pixel_area = depth * depth / np.float32(k.fx * k.fy)
+    area = np.bincount(labels.ravel(), weights=pixel_area.ravel(), minlength=count)
+    standing = area >= MIN_THING_AREA_M2
+    standing[0] = False
+    b = BORDER_PX
+    rim = np.concatenate([labels[:b].ravel(), labels[-b:].ravel(), labels[:, :b].ravel(), labels[:, -b:].ravel()])
+    standing[rim] = False  # a thing that leaves the image does not stand on the surface within its extent
+    things = standing[labels]
+    size = 2 * THING_DILATE_PX + 1
+    return cv2.dilate(things.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+
+
+def standing_things(depth_m: np.ndarray, intrinsics: CameraIntrinsics, plane: SupportPlane) -> np.ndarray:
+    """(h, w) bool: pixels of the things standing on ``plane`` (see the module docstring, step 3).
+
+    Args:
+        depth_m: (H, W) metric depth, 0 = invalid.
+        intrinsics: intrinsics of ``depth_m``.
+        plane: the support surface.
+
+    Returns:
+        The mask at the working resolution (every s-th pixel, at most ``WORK_WIDTH_PX`` wide).
+    """
+    return _standing(_WorkMap.of(depth_m, intrinsics), plane)
 
 
 @dataclass(frozen=True)
@@ -188,7 +363,7 @@ class AutoWorkspace:
 
     Attributes:
         plane: the support surface.
-        things: (H, W) bool, pixels of things standing on it (dilated by ``THING_DILATE_PX``).
+        things: (h, w) bool, pixels of things standing on it (dilated by ``THING_DILATE_PX``).
         intrinsics: intrinsics of ``things``.
     """
 
@@ -198,53 +373,18 @@ class AutoWorkspace:
 
     def keep(self, grasps: Grasps) -> np.ndarray:
         """(N,) bool: grasps on things standing on the support surface, within its extent."""
-        keep = self.plane.supports(grasps.translations)
+        t = np.asarray(grasps.translations, dtype=np.float64).reshape(-1, 3)
+        k = self.intrinsics
+        h, w = self.things.shape
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.round(k.fx * t[:, 0] / t[:, 2] + k.cx)
+            v = np.round(k.fy * t[:, 1] / t[:, 2] + k.cy)
+        keep = (t[:, 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        index = np.flatnonzero(keep)
+        keep[index] = self.things[v[index].astype(np.int64), u[index].astype(np.int64)]
         if keep.any():
-            k = self.intrinsics
-            t = grasps.translations[keep]
-            u = np.round(k.fx * t[:, 0] / t[:, 2] + k.cx).astype(np.int64)
-            v = np.round(k.fy * t[:, 1] / t[:, 2] + k.cy).astype(np.int64)
-            h, w = self.things.shape
-            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            on_thing = np.zeros(len(t), dtype=bool)
-            on_thing[inside] = self.things[v[inside], u[inside]]
-            keep[keep] = on_thing
+            keep[keep] = self.plane.supports(t[keep])
         return keep
-
-
-def standing_things(depth_m: np.ndarray, intrinsics: CameraIntrinsics, plane: SupportPlane) -> np.ndarray:
-    """(H, W) bool: pixels of the things standing on ``plane`` (see the module docstring, step 3).
-
-    Args:
-        depth_m: (H, W) metric depth, 0 = invalid.
-        intrinsics: intrinsics of ``depth_m``.
-        plane: the support surface.
-    """
-    depth = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(np.float64)
-    k = intrinsics
-    point_map = depth_to_points(depth, k.fx, k.fy, k.cx, k.cy)
-    above = (depth > 0) & (plane.height(point_map.reshape(-1, 3)).reshape(depth.shape) > ABOVE_PLANE_M)
-    # Occlusion edges: where a 4-neighbour is nearer by more than the jump, this pixel is the occluded
-    # surface's rim; dropping it (not the nearer one) cuts the two surfaces apart and keeps the nearer whole.
-    edge = np.zeros_like(above)
-    dv = np.diff(depth, axis=0)  # depth[v + 1] − depth[v]
-    du = np.diff(depth, axis=1)
-    edge[1:] |= dv > DEPTH_JUMP_M
-    edge[:-1] |= -dv > DEPTH_JUMP_M
-    edge[:, 1:] |= du > DEPTH_JUMP_M
-    edge[:, :-1] |= -du > DEPTH_JUMP_M
-    count, labels = cv2.connectedComponents((above & ~edge).astype(np.uint8), connectivity=4)
-    border = np.zeros(depth.shape, dtype=bool)
-    b = BORDER_PX
-    border[:b], border[-b:], border[:, :b], border[:, -b:] = True, True, True, True
-    leaving = np.unique(labels[border & (labels > 0)])
-    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth.
-    pixel_area = depth**2 / (k.fx * k.fy)
-    area = np.bincount(labels.ravel(), weights=pixel_area.ravel(), minlength=count)
-    small = np.flatnonzero(area < MIN_THING_AREA_M2)
-    things = (labels > 0) & ~np.isin(labels, leaving) & ~np.isin(labels, small)
-    size = 2 * THING_DILATE_PX + 1
-    return cv2.dilate(things.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
 
 
 def auto_workspace(
@@ -258,10 +398,11 @@ def auto_workspace(
         up: the base frame's up axis in camera coordinates, if known.
         seed: RANSAC seed.
     """
-    plane = fit_support_plane(depth_m, intrinsics, up, seed)
+    plane = _fit(_WorkMap.of(depth_m, intrinsics, PLANE_WIDTH_PX), up, seed)
     if plane is None:
         return None
-    return AutoWorkspace(plane, standing_things(depth_m, intrinsics, plane), intrinsics)
+    work = _WorkMap.of(depth_m, intrinsics)
+    return AutoWorkspace(plane, _standing(work, plane), work.intrinsics)
 
 
 def box_keep(

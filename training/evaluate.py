@@ -37,7 +37,7 @@ __all__ = ["EvalSummary", "GraspMethod", "LabelOracle", "evaluate_method", "main
 # Surface samples requested per object model (≈ 1 point per mm² on a 10 cm object).
 MODEL_POINTS = 50000
 # Methods may return many grasps: the evaluator does its own NMS and top-k, as graspnetAPI does.
-EVAL_DETECT_OPTIONS = DetectOptions(max_grasps=1000)
+EVAL_DETECT_OPTIONS = DetectOptions(max_grasps=1000, workspace="none")  # synthetic AP stays comparable
 
 
 class GraspMethod(Protocol):

@@ -46,15 +46,16 @@ def _box_scene() -> tuple[np.ndarray, CameraIntrinsics]:
 
 
 def test_collision_and_empty_filters() -> None:
+    # workspace="none": the in-the-air grasp is what the empty check (not the support surface) must drop.
     depth, k = _box_scene()
     # Top-down grasps (approach +z): t is 1 cm below the box top, at the box centre.
     ok = _grasps([[0, 0, 0.53]], [[0.0, 0, 0]], [0.9], widths=0.07)  # opens wider than the box
     through = _grasps([[0, 0, 0.53]], [[0.0, 0, 0]], [0.8], widths=0.02)  # fingers inside the box
     empty = _grasps([[0.1, 0.1, 0.40]], [[0.0, 0, 0]], [0.7], widths=0.07)  # in the air
     cands = Grasps.concatenate([ok, through, empty])
-    kept = postprocess(cands, depth, k, k, DetectOptions())
+    kept = postprocess(cands, depth, k, k, DetectOptions(workspace="none"))
     assert kept.scores.tolist() == [0.9]
-    unchecked = postprocess(cands, depth, k, k, DetectOptions(collision_check=False))
+    unchecked = postprocess(cands, depth, k, k, DetectOptions(collision_check=False, workspace="none"))
     # Without the check the empty grasp survives (the colliding one is an NMS duplicate of the first).
     assert unchecked.scores.tolist() == [0.9, 0.7]
 
@@ -67,11 +68,11 @@ def test_width_range_min_score_roi_and_top_k() -> None:
         [0.9, 0.8, 0.3, 0.6],
         widths=np.array([0.05, 0.2, 0.05, 0.09]),
     )
-    opts = DetectOptions(collision_check=False, max_width=0.08, min_score=0.5)
-    kept = postprocess(g, depth, k, k, opts)
+    plain = DetectOptions(collision_check=False, workspace="none")  # only the filters under test
+    kept = postprocess(g, depth, k, k, plain.with_updates(max_width=0.08, min_score=0.5))
     # 0.2 m needs more than the stroke -> dropped; 0.09 is within slack -> clipped to 0.08; 0.3 < min score.
     assert kept.scores.tolist() == [0.9, 0.6]
     assert kept.widths.max() <= 0.08
-    roi = DetectOptions(collision_check=False, max_width=0.3, roi=(88, 0, 160, 120))  # x = 0.05 m projects to u = 94.5
+    roi = plain.with_updates(max_width=0.3, roi=(88, 0, 160, 120))  # x = 0.05 m projects to u = 94.5
     assert postprocess(g, depth, k, k, roi).scores.tolist() == [0.8]
-    assert len(postprocess(g, depth, k, k, DetectOptions(collision_check=False, max_grasps=2, max_width=0.3))) == 2
+    assert len(postprocess(g, depth, k, k, plain.with_updates(max_grasps=2, max_width=0.3))) == 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from e3grasp_client.grasps import Grasps
@@ -9,7 +10,7 @@ from e3grasp_client.grasps import Grasps
 from model.detector import GraspDetector
 from model.postprocess import postprocess
 from model.types import CameraIntrinsics, DetectOptions, InputError
-from model.workspace import auto_workspace, base_up_in_camera, fit_support_plane
+from model.workspace import MIN_AUTO_GRASPS, _inside_convex, auto_workspace, base_up_in_camera, fit_support_plane
 from tests.box_scene import look_down_pose, render_boxes, world_to_camera
 
 K = CameraIntrinsics(300.0, 300.0, 159.5, 119.5)
@@ -82,6 +83,75 @@ def test_the_detector_reports_the_auto_warning() -> None:
     assert not any("workspace" in w for w in plain.warnings)
     assert any("workspace auto" in w for w in auto.warnings)
     assert auto.options.summary()["workspace"] == "auto"
+
+
+def test_auto_is_the_default_and_none_turns_it_off() -> None:
+    assert DetectOptions().workspace == "auto"
+    assert DetectOptions.from_mapping({}).workspace == "auto"  # a request that omits the field
+    assert DetectOptions.from_mapping({"workspace": "none"}).workspace == "none"
+
+
+def test_a_pile_reaching_the_image_border_still_yields_grasps() -> None:
+    # A cluttered pile on the table runs off the image's left edge, so auto counts it as leaving the view;
+    # with nothing else on the table auto would leave no grasp, and must not: the pile's grasps come back.
+    # A slab with two blocks on it; their sides, seen at the image's edge, join them to the slab.
+    pile = [
+        (-0.60, -0.10, 0.0, -0.20, 0.10, 0.03),
+        (-0.30, -0.03, 0.03, -0.24, 0.03, 0.09),
+        (-0.45, -0.03, 0.03, -0.39, 0.03, 0.08),
+    ]
+    depth, _ = render_boxes([FLOOR, TABLE, *pile], POSE, K, SIZE)
+    assert np.count_nonzero(depth[:, :2] < 0.59) > 0  # the pile touches the left image border
+    on_pile = Grasps.concatenate([top_down(-0.27, 0.0, 0.08, 0.9), top_down(-0.42, 0.0, 0.07, 0.6)])
+    workspace = auto_workspace(depth, K)
+    assert workspace is not None  # the table is found: this is not the no-plane case ...
+    assert not workspace.keep(on_pile).any()  # ... and the filter alone would keep nothing
+    options = DetectOptions(max_width=0.2)
+    plain = postprocess(on_pile, depth, K, K, options.with_updates(workspace="none"))
+    assert len(plain) >= 1
+    warnings: list[str] = []
+    kept = postprocess(on_pile, depth, K, K, options, warnings=warnings)  # the default: auto
+    assert kept.scores.tolist() == pytest.approx(plain.scores.tolist())
+    assert len(warnings) == 1 and "workspace auto" in warnings[0] and "image border" in warnings[0]
+
+
+def test_auto_ranks_what_stands_on_the_surface_first_and_never_empties_the_answer(scene: np.ndarray) -> None:
+    options = DetectOptions(max_width=0.2, max_grasps=3)
+    warnings: list[str] = []
+    # Only off-surface candidates (beyond the edge, leaving the image): all come back, with a warning.
+    off = candidates()[np.array([1, 2])]
+    assert postprocess(off, scene, K, K, options, warnings=warnings).scores.tolist() == pytest.approx([0.8, 0.7])
+    assert len(warnings) == 1
+    # One grasp on the surface is enough (MIN_AUTO_GRASPS = 1): the others are dropped, no warning.
+    assert MIN_AUTO_GRASPS == 1
+    warnings.clear()
+    assert postprocess(candidates(), scene, K, K, options, warnings=warnings).scores.tolist() == pytest.approx([0.9])
+    assert warnings == []
+
+
+def test_the_extent_test_matches_opencv_point_polygon_test() -> None:
+    rng = np.random.default_rng(3)
+    hull = cv2.convexHull(rng.normal(size=(40, 2)).astype(np.float32)).reshape(-1, 2)
+    points = rng.uniform(-3.0, 3.0, size=(2000, 2))
+    contour = hull.reshape(-1, 1, 2)
+    for margin in (0.0, 0.3):
+        expected = [cv2.pointPolygonTest(contour, (float(x), float(y)), True) >= -margin for x, y in points]
+        # Points within float32 rounding of the boundary may go either way.
+        got = _inside_convex(points, hull.astype(np.float64), margin)
+        distance = np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True) for x, y in points])
+        decided = np.abs(distance + margin) > 1e-5
+        assert np.array_equal(got[decided], np.array(expected)[decided])
+
+
+def test_auto_at_a_higher_resolution_decides_as_at_320_px() -> None:
+    # The service passes a ~320-px-wide cloud; the baseline passes the caller's full frame: auto works on
+    # every s-th pixel (at most 320 px wide), so a 4x frame gives the same plane and the same grasps.
+    k4 = CameraIntrinsics(4 * K.fx, 4 * K.fy, 4 * K.cx + 1.5, 4 * K.cy + 1.5)
+    depth4, _ = render_boxes([FLOOR, TABLE, ON_TABLE, BEYOND_EDGE, AT_BORDER], POSE, k4, (4 * SIZE[0], 4 * SIZE[1]))
+    workspace = auto_workspace(depth4.astype(np.float32), k4)
+    assert workspace is not None and workspace.things.shape[1] <= 320
+    assert workspace.plane.offset == pytest.approx(0.6, abs=2e-3)
+    assert workspace.keep(candidates()).tolist() == [True, False, False]
 
 
 def test_workspace_box_in_the_camera_and_the_base_frame(scene: np.ndarray) -> None:

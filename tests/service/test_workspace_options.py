@@ -14,13 +14,17 @@ def test_workspace_and_rank_travel_over_both_transports(server: Served, scene) -
     rgb, depth, k = scene
     with GraspClient(server.url) as rest, GraspGrpcClient(server.target) as grpc_client:
         results = {"rest": rest.detect(rgb, depth, k, **OPTIONS), "grpc": grpc_client.detect(rgb, depth, k, **OPTIONS)}
-        plain = rest.detect(rgb, depth, k, top_k=10)
+        # A request that omits the field gets the default, auto, on both transports; "none" turns it off.
+        omitted = {"rest": rest.detect(rgb, depth, k, top_k=10), "grpc": grpc_client.detect(rgb, depth, k, top_k=10)}
+        off = rest.detect(rgb, depth, k, top_k=10, workspace="none")
     for name, result in results.items():
         assert result.options["workspace"] == "auto" and result.options["rank"] == "geometry", name
         assert result.options["workspace_box"] == OPTIONS["workspace_box"], name
         assert result.options["workspace_box_frame"] == "camera", name
         assert np.all(result.grasps.translations[:, 2] >= 0.3), name
-    assert plain.options["workspace"] == "none" and plain.options["rank"] == "model"
+    for name, result in omitted.items():
+        assert result.options["workspace"] == "auto" and result.options["rank"] == "model", name
+    assert off.options["workspace"] == "none"
     np.testing.assert_allclose(
         results["grpc"].grasps.as_graspnet_array(), results["rest"].grasps.as_graspnet_array(), atol=2e-6
     )
