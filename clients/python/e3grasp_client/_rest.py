@@ -118,10 +118,7 @@ class GraspClient(BaseGraspClient):
         build = {"raw": self._raw_body, "multipart": self._multipart_body, "json": self._json_body}[self.transport]
         return build(meta, frame.rgb, frame.depth, frame.masks)
 
-    def _send(self, request: RequestBody, remaining_s: float | None) -> DetectResult:
-        return self._post(request, remaining_s)
-
-    def _post(self, body: RequestBody, remaining_s: float | None) -> DetectResult:
+    def _send(self, body: RequestBody, remaining_s: float | None) -> DetectResult:
         headers = {**body.headers, "Content-Length": str(body.length)}
         if remaining_s is not None:
             headers["X-Request-Timeout-Ms"] = f"{remaining_s * 1000.0:.0f}"
