@@ -20,6 +20,10 @@ services:
       E3GRASP_DRAIN_TIMEOUT_S: "30"
     expose: ["8000", "50051"]
     stop_grace_period: 40s
+    # the image's HEALTHCHECK command, checked every 5 s (not 15): the LB starts sooner after a scale-up
+    healthcheck:
+      interval: 5s
+      start_period: 90s
     read_only: true
     tmpfs:
       - /tmp

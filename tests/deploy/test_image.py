@@ -194,8 +194,10 @@ def test_server_is_non_root_under_tini(container: dict) -> None:
     assert inspect(name, "{{.Config.User}}") == "10001:10001"
     assert docker("exec", name, "id", "-u").stdout.strip() == "10001"
     assert docker("exec", name, "cat", "/proc/1/comm").stdout.strip() == "tini"
-    status = docker("exec", name, "sh", "-c", "grep -l e3grasp /proc/[0-9]*/cmdline | head -1 | xargs dirname")
-    uid = docker("exec", name, "sh", "-c", f"grep '^Uid:' {status.stdout.strip()}/status").stdout.split()
+    server = docker("exec", name, "cat", "/proc/1/task/1/children").stdout.split()[0]  # tini's one child
+    cmdline = docker("exec", name, "cat", f"/proc/{server}/cmdline").stdout.split("\0")
+    assert "e3grasp" in cmdline[1] and cmdline[2] == "serve", cmdline  # [python, .../e3grasp, serve, ...]
+    uid = docker("exec", name, "grep", "^Uid:", f"/proc/{server}/status").stdout.split()
     assert uid[1:3] == ["10001", "10001"], uid  # real and effective uid of the server process
 
 

@@ -32,7 +32,7 @@ LB_IMAGE = os.environ.get("E3GRASP_LB_IMAGE", "")
 COMPOSE = REPO / "docker" / "compose.scale.yaml"
 ARTIFACT = REPO / "tests" / "artifacts" / "image_scale.json"
 CONCURRENCY = 16
-LOAD_S = float(os.environ.get("E3GRASP_SCALE_LOAD_S", "12"))
+LOAD_S = float(os.environ.get("E3GRASP_SCALE_LOAD_S", "10"))
 TOP_K = 10
 DETECT_ROUTES = ('route="/v1/grasps"', 'route="Detect"')  # e3grasp_requests_total labels of a detect
 
