@@ -9,7 +9,7 @@
   (``model/onnx_backend.py``); the regional head stays in torch float32. Calibration frames come from
   the synthetic train split (``data/synth2`` of the checkout, or a given dataset root), else from the
   bundled ``samples/`` and the benchmark's synthetic tabletop. The quantised graph is cached in
-  ``cache_dir`` and reused when its recorded config (and the recipe in its file name) match.
+  ``cache_dir`` and reused when its recorded model id (weights hash), config and recipe (file name) match.
 
 The accuracy cost of each mode is measured, not assumed: see the model card's precision table.
 
@@ -199,6 +199,10 @@ def _use_int8(
         model: Any = OnnxE3GNet(net, path, None, threads=threads) if path.is_file() else None
     except OnnxBackendError:
         model = None  # exported for another config or unreadable: quantise again
+    if model is not None:
+        recorded = model.dense_session.get_modelmeta().custom_metadata_map.get("e3grasp.model_id")
+        if recorded != detector.model_id:  # the model id carries the weights' hash: other weights
+            model = None
     if model is None:
         path = _quantise(detector, folder, calibration_frames(data_root))
         try:

@@ -94,6 +94,11 @@ def test_int8_quantises_once_caches_detects_and_refuses_twice(tmp_path: Path) ->
     stamp = graph.stat().st_mtime_ns
     again = apply_precision(_detector(), "int8", cache_dir=tmp_path, data_root=no_data)
     assert graph.stat().st_mtime_ns == stamp and again.model_id == detector.model_id
+    # Other weights (another model id) are quantised afresh, not served from the stale cache.
+    other = _detector()
+    other.model_id = "random-init-tiny-seed1"
+    apply_precision(other, "int8", cache_dir=tmp_path, data_root=no_data)
+    assert graph.stat().st_mtime_ns != stamp
     # Reduced precision applies to the torch network only, once.
     for precision in ("int8", "bf16"):
         with pytest.raises(PrecisionError, match="OnnxE3GNet"):
