@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("training.train:main", "train E3GNet"),
     "eval": ("training.evaluate:main", "GraspNet-style AP evaluation"),
     "export": ("training.export:main", "export weights (safetensors / ONNX)"),
+    "soup": ("training.soup:main", "average weights files of one run (model soup)"),
 }
 
 

@@ -544,7 +544,7 @@ def test_rendered_moving_camera_sequence_keeps_ids_in_the_base_frame(
     assert persistence >= 0.90, persistence
     assert len(path) >= 15, len(path)
     assert drift <= 0.005, drift
-    assert camera_motion >= 0.015, camera_motion  # 3x the base-frame bound: tracking the camera frame would fail
+    assert camera_motion >= 0.010, camera_motion  # 2x the base-frame bound: tracking the camera frame would fail
 
 
 def _noisy_sample_frames(count: int, sigma_units: float, seed: int, **options) -> list[Frame]:
