@@ -26,7 +26,7 @@ from model.config import E3GNetConfig
 from model.e3gnet import E3GNet
 from model.preprocess import build_input
 from model.weights import load_weights, save_weights
-from training.train import CHECKPOINT, METRICS, STATE, load_checkpoint
+from training.checkpoint import CHECKPOINT, METRICS, STATE, load_checkpoint
 
 LOSS_KEYS = ("loss", "heatmap", "theta_cls", "theta_offset", "width", "depth", "rotation", "refine_offset")
 

@@ -6,9 +6,9 @@ AdamW with warm-up + cosine decay. Targets are built in the DataLoader workers; 
 choice comes from ``numpy.random.default_rng((seed, epoch, index))``, so a run is deterministic for a
 seed, whatever the number of workers, and a resumed run picks up exactly where it stopped.
 
-Checkpoints never pickle: ``RUN/checkpoint.safetensors`` holds the model and AdamW tensors,
-``RUN/state.json`` the step counters, schedule and arguments; both are replaced atomically. Metrics go
-to ``RUN/metrics.jsonl`` (one JSON object per logged step).
+Checkpoints never pickle (``training/checkpoint.py``): ``RUN/checkpoint.safetensors`` holds the model and
+AdamW tensors, ``RUN/state.json`` the step counters, schedule and arguments; both are replaced atomically.
+Metrics go to ``RUN/metrics.jsonl`` (one JSON object per logged step). Views: ``training/views.py``.
 
 Example:
     e3grasp train --data data/synth --out runs/s0 --variant s0 --size 320x180 --batch 8 --max-minutes 60
@@ -32,109 +32,25 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
-from e3grasp_client.grasps import Grasps
-from safetensors.torch import load_file, save_file
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader
 
 from model.config import E3GNetConfig
 from model.e3gnet import E3GNet
-from model.preprocess import build_input, prepare_frame
-from model.types import FrameRequest
-from training.augment import AugmentConfig, augment_frame
+from model.preprocess import build_input
+from training.augment import AugmentConfig
+from training.checkpoint import METRICS, STATE, load_checkpoint, save_checkpoint, saved_reparameterized
 from training.losses import LossWeights, dense_losses, region_losses, total_loss
-from training.targets import TargetConfig, build_targets
+from training.targets import TargetConfig
+from training.views import TrainViews, ViewSource, epoch_views, open_source
 
-CHECKPOINT = "checkpoint.safetensors"
-STATE = "state.json"
-METRICS = "metrics.jsonl"
 # Progress-bar labels of the loss terms.
 SHORT = {"heatmap": "heat", "theta_cls": "θcls", "theta_offset": "θoff", "width": "w", "depth": "z", "rotation": "rot"}
 SHORT.update({"refine_width": "r_w", "refine_theta": "r_θ", "refine_offset": "r_xyz"})
-
-
-# ---------------------------------------------------------------------------------------------- data
-class ViewSource(Protocol):
-    """Where training views come from (the synthetic/GraspNet layout, or the toy generator)."""
-
-    def views(self) -> list[tuple[int, int]]:
-        """Currently available (scene, view) ids; re-read every epoch so a growing dataset is used."""
-        ...
-
-    def load(self, view: tuple[int, int]) -> tuple[FrameRequest, Grasps]:
-        """One frame and its ground-truth grasps in the camera frame."""
-        ...
-
-
-class GraspNetSource:
-    """Training views of a GraspNet-1Billion-layout directory via ``training.dataset.GraspNetLayout``."""
-
-    def __init__(self, root: str | Path, split: str = "train", max_per_object: int | None = 300) -> None:
-        from training.dataset import GraspNetLayout  # the reader is optional for toy runs
-
-        self.layout = GraspNetLayout(root)
-        self.split, self.max_per_object = split, max_per_object
-
-    def views(self) -> list[tuple[int, int]]:
-        return [(s, v) for s in self.layout.scene_ids(self.split) for v in self.layout.view_ids(s)]
-
-    def load(self, view: tuple[int, int]) -> tuple[FrameRequest, Grasps]:
-        sample = self.layout.load_view(*view)
-        grasps = self.layout.load_grasps(*view, max_per_object=self.max_per_object)
-        frame = FrameRequest(
-            rgb=sample.rgb, depth=sample.depth, intrinsics=sample.intrinsics, depth_scale=sample.depth_scale
-        )
-        return frame, grasps
-
-
-def open_source(spec: str, config: E3GNetConfig, seed: int, split: str = "train") -> ViewSource:
-    """``toy:N`` → N procedural views at the network size; anything else is a dataset directory."""
-    if spec.startswith("toy:"):
-        from training.toy_data import ToySource
-
-        return ToySource(int(spec[4:]), config.input.width, config.input.height, seed=seed)
-    if not Path(spec).is_dir():
-        raise ValueError(f"--data: no such directory {spec!r} (or use toy:N)")
-    return GraspNetSource(spec, split=split)
-
-
-class TrainViews(Dataset):
-    """One epoch's views → network-size tensors + targets (augmented, deterministic per index)."""
-
-    def __init__(
-        self,
-        source: ViewSource,
-        views: list[tuple[int, int]],
-        config: E3GNetConfig,
-        seed: int,
-        epoch: int,
-        augment: AugmentConfig,
-        targets: TargetConfig,
-        offset: int = 0,
-    ) -> None:
-        self.source, self.views, self.config = source, views, config
-        self.seed, self.epoch, self.augment, self.targets = seed, epoch, augment, targets
-        self.offset = offset  # position of views[0] in the epoch, so a resumed epoch draws the same noise
-
-    def __len__(self) -> int:
-        return len(self.views)
-
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        rng = np.random.default_rng((self.seed, self.epoch, self.offset + index))
-        frame, grasps = self.source.load(self.views[index])
-        prepared = prepare_frame(frame, self.config.input)
-        rgb, depth = augment_frame(prepared.rgb, prepared.depth_m, self.augment, rng)
-        k = prepared.intrinsics
-        item = build_targets(grasps, depth, k, self.config, rng, self.targets)
-        item["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / 255.0
-        item["depth"] = depth[None]
-        item["intrinsics"] = np.array([k.fx, k.fy, k.cx, k.cy], dtype=np.float32)
-        return {name: torch.from_numpy(np.ascontiguousarray(a)) for name, a in item.items()}
 
 
 # ---------------------------------------------------------------------------------------------- model step
@@ -184,38 +100,7 @@ def lr_at(step: int, total: int, base_lr: float, warmup: int, progress: float | 
     return base_lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
-def save_checkpoint(run: Path, net: E3GNet, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
-    """Model + AdamW tensors to safetensors, counters to JSON; each written to a temp file then renamed."""
-    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
-    for pid, pstate in opt.state_dict()["state"].items():
-        for key, value in pstate.items():
-            tensors[f"optim.{pid}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
-    tmp = run / (CHECKPOINT + ".tmp")
-    save_file(tensors, str(tmp))
-    os.replace(tmp, run / CHECKPOINT)
-    tmp_state = run / (STATE + ".tmp")
-    tmp_state.write_text(json.dumps(state, indent=2) + "\n")
-    os.replace(tmp_state, run / STATE)
-
-
-def load_checkpoint(run: Path, net: E3GNet, opt: torch.optim.Optimizer | None = None) -> dict[str, Any]:
-    """Restore model (and optimizer) tensors from ``run``; returns the saved state dict."""
-    state = json.loads((run / STATE).read_text())
-    tensors = load_file(str(run / CHECKPOINT))
-    net.load_state_dict({k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")})
-    if opt is not None:
-        saved = opt.state_dict()
-        per_param: dict[int, dict[str, torch.Tensor]] = {}
-        for name, value in tensors.items():
-            if name.startswith("optim."):
-                _, pid, key = name.split(".", 2)
-                per_param.setdefault(int(pid), {})[key] = value
-        saved["state"] = per_param
-        opt.load_state_dict(saved)
-    return state
-
-
-# ---------------------------------------------------------------------------------------------- loop
+# ---------------------------------------------------------------------------------------------- CLI
 def parse_args(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="e3grasp train", description="Train E3GNet.")
     p.add_argument("--data", required=True, help="dataset directory (GraspNet layout) or toy:N")
@@ -301,28 +186,54 @@ def _dist_info() -> tuple[int, int, int]:
     return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
 
 
-def _epoch_batches(
-    source: ViewSource, epoch: int, seed: int, rank: int, world: int, batch: int
-) -> tuple[list[tuple[int, int]], int]:
-    """This rank's shuffled views for ``epoch`` and the number of full batches (equal on every rank)."""
-    views = source.views()
-    if world > 1:  # every rank must shard the same list, even while the dataset grows
-        shared = [views]
-        dist.broadcast_object_list(shared, src=0)
-        views = shared[0]
-    order = np.random.default_rng((seed, epoch, 7919)).permutation(len(views))
-    per_rank = len(views) // world
-    mine = [views[i] for i in order[rank * per_rank : (rank + 1) * per_rank]]
-    return mine, per_rank // batch
-
-
 def _batches(loader: DataLoader, device: torch.device) -> Iterator[dict[str, torch.Tensor]]:
     for b in loader:
         yield {k: v.to(device, non_blocking=True) for k, v in b.items()}
 
 
-def train(args: argparse.Namespace) -> dict[str, Any]:
-    """Run (or resume) training; returns the final state dict."""
+# ---------------------------------------------------------------------------------------------- setup
+@dataclasses.dataclass
+class TrainRun:
+    """What ``setup_run`` prepares: this process's place in the job, the network, optimiser, data and state."""
+
+    rank: int
+    world: int
+    local_rank: int
+    device: torch.device
+    run: Path
+    config: E3GNetConfig
+    net: E3GNet
+    opt: torch.optim.AdamW
+    source: ViewSource
+    state: dict[str, Any]
+
+
+def _load_net(args: argparse.Namespace, run: Path) -> tuple[E3GNet, E3GNetConfig, dict[str, Any] | None, bool]:
+    """The network to train: ``--init`` weights (fused when shipped so) or a fresh ``--variant``.
+
+    Returns (net, config, init record or None, whether the encoder is in its fused form).
+    """
+    if args.init:
+        from model.weights import WeightsError, load_weights
+
+        try:
+            net, card = load_weights(args.init, input_size=(args.width, args.height))
+        except WeightsError as exc:
+            raise SystemExit(f"--init: {exc}") from None
+        init = {"path": str(args.init), "sha256": card["sha256"], "model_id": card.get("model_id")}
+        config, init, reparameterized = net.config, init, bool(card.get("reparameterized"))
+    else:
+        config = E3GNetConfig().with_variant(args.variant).with_input_size(args.width, args.height)
+        net, init, reparameterized = E3GNet(config), None, False
+    if args.resume and not reparameterized and saved_reparameterized(run):
+        # A fine-tuning run resumed without --init: its checkpoint holds the fused encoder.
+        net.reparameterize()
+        reparameterized = True
+    return net, config, init, reparameterized
+
+
+def setup_run(args: argparse.Namespace) -> TrainRun:
+    """Device and process group, network (``--init``/``--resume``), optimiser, view source and run state."""
     rank, world, local_rank = _dist_info()
     use_cuda = (args.device or ("cuda" if torch.cuda.is_available() else "cpu")) == "cuda"
     if use_cuda and not torch.cuda.is_available():
@@ -340,26 +251,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     run.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(args.seed)
-    init: dict[str, Any] | None = None
-    if args.init:
-        from model.weights import WeightsError, load_weights
-
-        try:
-            net, card = load_weights(args.init, input_size=(args.width, args.height))
-        except WeightsError as exc:
-            raise SystemExit(f"--init: {exc}") from None
-        config = net.config
-        init = {"path": str(args.init), "sha256": card["sha256"], "model_id": card.get("model_id")}
-        reparameterized = bool(card.get("reparameterized"))
-    else:
-        config = E3GNetConfig().with_variant(args.variant).with_input_size(args.width, args.height)
-        net = E3GNet(config)
-        reparameterized = False
-    if args.resume and (run / STATE).exists() and not reparameterized:
-        # A fine-tuning run resumed without --init: its checkpoint holds the fused encoder.
-        if json.loads((run / STATE).read_text()).get("reparameterized"):
-            net.reparameterize()
-            reparameterized = True
+    net, config, init, reparameterized = _load_net(args, run)
     net = net.to(device).train()
     opt = build_optimizer(net, args.lr, args.weight_decay)
     source = open_source(args.data, config, args.seed, args.split)
@@ -384,124 +276,136 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     )
     if init is not None:
         state.setdefault("init", init)
-    model: nn.Module = TrainStep(net, args.loss_weights).to(device)
-    if world > 1:
-        model = nn.parallel.DistributedDataParallel(model, device_ids=[local_rank] if use_cuda else None)
-    model.train()
-    augment = AugmentConfig(enabled=not args.no_augment)
-    show_bar = rank == 0 and (args.progress if args.progress is not None else sys.stderr.isatty())
-    bar = None
-    if show_bar:
-        from tqdm import tqdm
+    return TrainRun(rank, world, local_rank, device, run, config, net, opt, source, state)
 
-        total = None if args.time_schedule else state["total_steps"]
-        bar = tqdm(total=total, initial=state["step"], desc="train", dynamic_ncols=True)
+
+# ---------------------------------------------------------------------------------------------- loop
+def _any_rank(flag: bool, job: TrainRun) -> bool:
+    """``flag`` OR-ed over all ranks, so every rank takes the same branch (checkpoint, stop)."""
+    if job.world == 1:
+        return flag
+    t = torch.tensor([float(flag)], device=job.device)
+    dist.all_reduce(t, op=dist.ReduceOp.MAX)
+    return bool(t.item())
+
+
+def _epoch_loader(args: argparse.Namespace, job: TrainRun, augment: AugmentConfig) -> tuple[int, DataLoader]:
+    """The rest of the current epoch (after ``batch_in_epoch``) as a DataLoader; returns (views in it, loader)."""
+    epoch = job.state["epoch"]
+    views, n_batches = epoch_views(job.source, epoch, args.seed, job.rank, job.world, args.batch)
+    if n_batches == 0:
+        raise SystemExit(f"--data: {len(views)} views per process is fewer than --batch {args.batch}")
+    skip = job.state["batch_in_epoch"] * args.batch
+    targets = TargetConfig(theta_random_fraction=args.theta_random_fraction)
+    dataset = TrainViews(
+        job.source, views[skip : n_batches * args.batch], job.config, args.seed, epoch, augment, targets, offset=skip
+    )
+    loader = DataLoader(
+        dataset,
+        batch_size=args.batch,
+        shuffle=False,
+        drop_last=True,
+        num_workers=args.workers,
+        pin_memory=job.device.type == "cuda",
+        persistent_workers=False,
+        prefetch_factor=4 if args.workers else None,
+    )
+    return len(views), loader
+
+
+def _train_loop(args: argparse.Namespace, job: TrainRun, model: nn.Module, bar: Any, metrics: Any) -> None:
+    """Steps until ``total_steps`` or ``--max-minutes``; logs to ``metrics`` and checkpoints on the way."""
+    state, net, opt = job.state, job.net, job.opt
+    augment = AugmentConfig(enabled=not args.no_augment)
     started = time.monotonic()
     base_seconds = float(state["train_seconds"])
     last_ckpt = started
     sums: dict[str, float] = {}
     n_sum = 0
-    stop = False
-    metrics = open(run / METRICS, "a") if rank == 0 else None  # closed in finally
+    while state["step"] < state["total_steps"]:
+        num_views, loader = _epoch_loader(args, job, augment)
+        for batch in _batches(loader, job.device):
+            elapsed = base_seconds + time.monotonic() - started
+            progress = elapsed / (args.max_minutes * 60) if args.time_schedule else None
+            lr = lr_at(state["step"], state["total_steps"], args.lr, args.warmup, progress)
+            for group in opt.param_groups:
+                group["lr"] = lr
+            with torch.autocast(job.device.type, dtype=torch.bfloat16, enabled=args.amp):
+                loss, terms = model(batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), args.clip))
+            opt.step()
+            state["step"] += 1
+            state["batch_in_epoch"] += 1
+            state["images_seen"] += args.batch * job.world
+            for name, value in {"loss": loss, **terms}.items():
+                sums[name] = sums.get(name, 0.0) + float(value.detach())
+            n_sum += 1
+            elapsed = base_seconds + time.monotonic() - started
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix({SHORT.get(k, k): f"{v / n_sum:.3f}" for k, v in sums.items()}, refresh=False)
+            if state["step"] % args.log_every == 0 or state["step"] == state["total_steps"]:
+                if metrics is not None:
+                    row = {
+                        "step": state["step"],
+                        "epoch": state["epoch"],
+                        "lr": lr,
+                        "images_seen": state["images_seen"],
+                        "seconds": round(elapsed, 1),
+                        "grad_norm": round(grad_norm, 4),
+                        "num_views": num_views * job.world,
+                        **{k: round(v / n_sum, 5) for k, v in sums.items()},
+                    }
+                    metrics.write(json.dumps(row) + "\n")
+                    metrics.flush()
+                sums, n_sum = {}, 0
+            # A time-budgeted schedule counts the whole run's time (resumes included); otherwise this session's.
+            session = elapsed if args.time_schedule else time.monotonic() - started
+            out_of_time = _any_rank(args.max_minutes is not None and session > args.max_minutes * 60, job)
+            done = state["step"] >= state["total_steps"]
+            periodic = (time.monotonic() - last_ckpt) > args.ckpt_minutes * 60 or (
+                args.ckpt_steps is not None and state["step"] % args.ckpt_steps == 0
+            )
+            if _any_rank(periodic, job) or done or out_of_time:
+                state["train_seconds"] = round(elapsed, 1)
+                if job.rank == 0:
+                    save_checkpoint(job.run, net, opt, state)
+                last_ckpt = time.monotonic()
+            if done or out_of_time:
+                return
+        state["epoch"] += 1
+        state["batch_in_epoch"] = 0
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Run (or resume) training; returns the final state dict."""
+    job = setup_run(args)
+    model: nn.Module = TrainStep(job.net, args.loss_weights).to(job.device)
+    if job.world > 1:
+        model = nn.parallel.DistributedDataParallel(
+            model, device_ids=[job.local_rank] if job.device.type == "cuda" else None
+        )
+    model.train()
+    bar = None
+    if job.rank == 0 and (args.progress if args.progress is not None else sys.stderr.isatty()):
+        from tqdm import tqdm
+
+        total = None if args.time_schedule else job.state["total_steps"]
+        bar = tqdm(total=total, initial=job.state["step"], desc="train", dynamic_ncols=True)
+    metrics = open(job.run / METRICS, "a") if job.rank == 0 else None  # closed in finally
     try:
-        while not stop and state["step"] < state["total_steps"]:
-            epoch = state["epoch"]
-            views, n_batches = _epoch_batches(source, epoch, args.seed, rank, world, args.batch)
-            if n_batches == 0:
-                raise SystemExit(f"--data: {len(views)} views per process is fewer than --batch {args.batch}")
-            skip = state["batch_in_epoch"] * args.batch
-            dataset = TrainViews(
-                source,
-                views[skip : n_batches * args.batch],
-                config,
-                args.seed,
-                epoch,
-                augment,
-                TargetConfig(theta_random_fraction=args.theta_random_fraction),
-                offset=skip,
-            )
-            loader = DataLoader(
-                dataset,
-                batch_size=args.batch,
-                shuffle=False,
-                drop_last=True,
-                num_workers=args.workers,
-                pin_memory=use_cuda,
-                persistent_workers=False,
-                prefetch_factor=4 if args.workers else None,
-            )
-            for batch in _batches(loader, device):
-                elapsed = base_seconds + time.monotonic() - started
-                progress = elapsed / (args.max_minutes * 60) if args.time_schedule else None
-                lr = lr_at(state["step"], state["total_steps"], args.lr, args.warmup, progress)
-                for group in opt.param_groups:
-                    group["lr"] = lr
-                with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
-                    loss, terms = model(batch)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), args.clip))
-                opt.step()
-                state["step"] += 1
-                state["batch_in_epoch"] += 1
-                state["images_seen"] += args.batch * world
-                for name, value in {"loss": loss, **terms}.items():
-                    sums[name] = sums.get(name, 0.0) + float(value.detach())
-                n_sum += 1
-                elapsed = base_seconds + time.monotonic() - started
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix({SHORT.get(k, k): f"{v / n_sum:.3f}" for k, v in sums.items()}, refresh=False)
-                if state["step"] % args.log_every == 0 or state["step"] == state["total_steps"]:
-                    if metrics is not None:
-                        row = {
-                            "step": state["step"],
-                            "epoch": epoch,
-                            "lr": lr,
-                            "images_seen": state["images_seen"],
-                            "seconds": round(elapsed, 1),
-                            "grad_norm": round(grad_norm, 4),
-                            "num_views": len(views) * world,
-                            **{k: round(v / n_sum, 5) for k, v in sums.items()},
-                        }
-                        metrics.write(json.dumps(row) + "\n")
-                        metrics.flush()
-                    sums, n_sum = {}, 0
-                # A time-budgeted schedule counts the whole run's time (resumes included); otherwise this session's.
-                session = elapsed if args.time_schedule else time.monotonic() - started
-                out_of_time = args.max_minutes is not None and session > args.max_minutes * 60
-                if world > 1:  # all ranks must stop at the same step
-                    flag = torch.tensor([float(out_of_time)], device=device)
-                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                    out_of_time = bool(flag.item())
-                done = state["step"] >= state["total_steps"]
-                periodic = (time.monotonic() - last_ckpt) > args.ckpt_minutes * 60 or (
-                    args.ckpt_steps is not None and state["step"] % args.ckpt_steps == 0
-                )
-                if world > 1:
-                    flag = torch.tensor([float(periodic)], device=device)
-                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-                    periodic = bool(flag.item())
-                if periodic or done or out_of_time:
-                    state["train_seconds"] = round(elapsed, 1)
-                    if rank == 0:
-                        save_checkpoint(run, net, opt, state)
-                    last_ckpt = time.monotonic()
-                if done or out_of_time:
-                    stop = True
-                    break
-            else:
-                state["epoch"] += 1
-                state["batch_in_epoch"] = 0
+        _train_loop(args, job, model, bar, metrics)
     finally:
         if bar is not None:
             bar.close()
         if metrics is not None:
             metrics.close()
-        if world > 1 and dist.is_initialized():
+        if job.world > 1 and dist.is_initialized():
             dist.barrier()
             dist.destroy_process_group()
-    return state
+    return job.state
 
 
 def main(argv: list[str] | None = None) -> int:

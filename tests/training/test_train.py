@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file
 
-from training.train import CHECKPOINT, METRICS, STATE, main
+from training.checkpoint import CHECKPOINT, METRICS, STATE
+from training.train import main
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = ["--variant", "tiny", "--size", "96x64", "--workers", "0", "--threads", "1", "--no-progress"]

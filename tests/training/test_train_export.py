@@ -10,9 +10,9 @@ import torch
 from model.config import E3GNetConfig
 from model.e3gnet import E3GNet
 from model.weights import load_weights
+from training.checkpoint import load_checkpoint
 from training.export import _probe_input
 from training.export import main as export_main
-from training.train import load_checkpoint
 from training.train import main as train_main
 
 
