@@ -221,9 +221,10 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
     """Replaced loops vs batched code, interleaved: post-processing (collision + NMS) and FPS."""
     import numpy as np
 
+    from benchmarks.reference_postprocess import grasp_collisions_loop
     from model import postprocess as pp
     from model import proposals
-    from model.gripper import _grasp_collisions_loop, grasp_collisions
+    from model.gripper import grasp_collisions
     from model.preprocess import collate, prepare_frame
     from model.region_sampling import _farthest_point_sample_loop, farthest_point_sample
     from model.types import DetectOptions
@@ -248,7 +249,7 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
             detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
 
     variants = {
-        "post_loop": (post, [(pp, "grasp_collisions", _grasp_collisions_loop), (pp, "grasp_nms", _nms_loop)]),
+        "post_loop": (post, [(pp, "grasp_collisions", grasp_collisions_loop), (pp, "grasp_nms", _nms_loop)]),
         "post_batched": (post, [(pp, "grasp_collisions", grasp_collisions), (pp, "grasp_nms", pp.grasp_nms)]),
         "propose_loop": (propose, [(proposals, "farthest_point_sample", _farthest_point_sample_loop)]),
         "propose_batched": (propose, [(proposals, "farthest_point_sample", farthest_point_sample)]),

@@ -5,7 +5,7 @@
 and on the benchmark's synthetic 1280×720 tabletop, recorded once with
 ``python -m tests.model.test_postprocess_vectorised --record``. The clouds are rebuilt from the frames, so
 the test does not depend on the weights that ship later. The references below are the implementations
-the vectorised code replaced: ``model.gripper._grasp_collisions_loop`` (kept in the module) and, here,
+the vectorised code replaced: ``benchmarks.reference_postprocess.grasp_collisions_loop`` and, here,
 the loop NMS and the ``np.unique`` voxel grid.
 """
 
@@ -20,13 +20,13 @@ import numpy as np
 import pytest
 from e3grasp_client.grasps import Grasps
 
+from benchmarks.reference_postprocess import grasp_collisions_loop
 from model import postprocess as pp
 from model.config import E3GNetConfig
 from model.geometry import rotation_angle_between
 from model.gripper import (
     GRASPNET_EVAL_GRIPPER,
     GripperGeometry,
-    _grasp_collisions_loop,
     grasp_collisions,
     voxel_downsample,
 )
@@ -111,7 +111,7 @@ def _nms_reference(grasps: Grasps, distance: float, angle_deg: float) -> np.ndar
 
 
 def _assert_same(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry, **kwargs: object) -> None:
-    expected = _grasp_collisions_loop(points, grasps, geometry, **kwargs)  # type: ignore[arg-type]
+    expected = grasp_collisions_loop(points, grasps, geometry, **kwargs)  # type: ignore[arg-type]
     got = grasp_collisions(points, grasps, geometry, **kwargs)  # type: ignore[arg-type]
     for field in FIELDS:
         np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
@@ -223,7 +223,7 @@ def test_postprocess_output_unchanged(name: str, monkeypatch: pytest.MonkeyPatch
     candidates = _recorded(name)
     args = (prep.cloud_depth_m, prep.cloud_intrinsics, prep.source_intrinsics, DetectOptions(), SERVICE_GRIPPER)
     got = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
-    monkeypatch.setattr(pp, "grasp_collisions", _grasp_collisions_loop)
+    monkeypatch.setattr(pp, "grasp_collisions", grasp_collisions_loop)
     monkeypatch.setattr(pp, "grasp_nms", _nms_reference)
     expected = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
     assert len(got) > 0
