@@ -6,7 +6,8 @@ Layout and file formats: ``training/synth/README.md``. One reader serves both so
   and ``collision_label/scene_XXXX/collision_labels.npz`` are read the same way for both;
 * ``grasp_label/NNN_labels.npz`` is read in either GraspNet's dense format (``points``, ``offsets``
   (N, 300, 12, 4, 3) = in-plane angle / depth / width, ``scores`` = μ, −1 = none, views = graspnetAPI's 300
-  Fibonacci views) or ours (``format = "e3grasp-antipodal-v1"``, see ``training.labels.antipodal``).
+  Fibonacci views; ``training.graspnet_labels``) or ours (``format = "e3grasp-antipodal-v1"``, see
+  ``training.labels.antipodal``).
 
 Grasp scores follow graspnetAPI's ``loadGrasp``: a grasp is kept when it is force-closure at the
 requested friction (0 < μ ≤ max_friction; our exactly antipodal grasps have μ = 0 and are kept too) and
@@ -27,6 +28,7 @@ import scipy.io
 from e3grasp_client.grasps import Grasps
 
 from model.types import CameraIntrinsics
+from training.graspnet_labels import DenseLabelError, DenseLabels, subset_indices
 from training.labels.antipodal import LABEL_FORMAT, LabelFileError, ObjectGrasps
 
 # GraspNet-1Billion's official scene splits (graspnetAPI): used when a scene has no e3grasp_scene.json.
@@ -74,44 +76,6 @@ class ViewSample:
     def table_height(self) -> float:
         """Signed distance of the camera centre above the table top (m)."""
         return float(self.table_plane[3])
-
-
-def graspnet_views(count: int = 300) -> np.ndarray:
-    """graspnetAPI's approach-view template: ``count`` Fibonacci-lattice points on the unit sphere."""
-    phi = (np.sqrt(5) - 1) / 2
-    i = np.arange(count, dtype=np.float64)
-    z = (2 * i + 1) / count - 1
-    r = np.sqrt(1 - z**2)
-    return np.stack([r * np.cos(2 * i * np.pi * phi), r * np.sin(2 * i * np.pi * phi), z], axis=1)
-
-
-def viewpoint_to_matrix(towards: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """GraspNet's (approach, in-plane angle) → rotation, (N, 3) and (N,) → (N, 3, 3).
-
-    x = approach, y = the horizontal unit vector (−x_y, x_x, 0) (or (0, 1, 0) when x is vertical),
-    z = x × y, then a rotation by ``angle`` about x.
-    """
-    x = towards / np.linalg.norm(towards, axis=1, keepdims=True)
-    y = np.stack([-x[:, 1], x[:, 0], np.zeros(len(x))], axis=1)
-    vertical = np.linalg.norm(y, axis=1) < 1e-12
-    y[vertical] = [0.0, 1.0, 0.0]
-    y /= np.linalg.norm(y, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    base = np.stack([x, y, z], axis=-1)
-    c, s = np.cos(angles), np.sin(angles)
-    spin = np.zeros((len(x), 3, 3))
-    spin[:, 0, 0] = 1
-    spin[:, 1, 1], spin[:, 1, 2], spin[:, 2, 1], spin[:, 2, 2] = c, -s, s, c
-    return base @ spin
-
-
-@dataclass
-class _DenseLabels:
-    """GraspNet's own per-object labels."""
-
-    points: np.ndarray  # (N, 3)
-    offsets: np.ndarray  # (N, V, A, D, 3)
-    friction: np.ndarray  # (N, V, A, D)
 
 
 def _read_png(path: Path, flags: int) -> np.ndarray:
@@ -295,19 +259,9 @@ class GraspNetLayout:
                 self._labels[object_id] = (lab, lab.rotations())
             else:
                 try:
-                    with np.load(path, allow_pickle=False) as data:
-                        dense = _DenseLabels(
-                            points=data["points"].astype(np.float64),
-                            offsets=data["offsets"].astype(np.float64),
-                            friction=data["scores"].astype(np.float64),
-                        )
-                except Exception as exc:
-                    raise DatasetError(f"unreadable grasp label file {path}: {exc}") from None
-                n = len(dense.points)
-                if dense.offsets.shape[:1] != (n,) or dense.offsets.shape[-1] != 3:
-                    raise DatasetError(f"inconsistent shapes in grasp label file {path}")
-                if dense.friction.shape != dense.offsets.shape[:-1]:
-                    raise DatasetError(f"inconsistent shapes in grasp label file {path}")
+                    dense = DenseLabels.load(path)
+                except DenseLabelError as exc:
+                    raise DatasetError(str(exc)) from None
                 self._labels[object_id] = dense
         return self._labels[object_id]
 
@@ -391,7 +345,7 @@ class GraspNetLayout:
             ok = (lab.friction >= 0) & (lab.friction <= max_friction)
             mask = ok[:, None, None] & ~collision
             ip, ia, idp = np.nonzero(mask)
-            keep = _subset(len(ip), max_per_object, rng)
+            keep = subset_indices(len(ip), max_per_object, rng)
             ip, ia, idp = ip[keep], ia[keep], idp[keep]
             if len(ip) == 0:
                 return None
@@ -410,21 +364,12 @@ class GraspNetLayout:
                 centers,
                 rotations,
             )
-        dense: _DenseLabels = labels
+        dense: DenseLabels = labels
         if collision.shape != dense.friction.shape:
             raise DatasetError(
                 f"collision labels of object {object_id} have shape {collision.shape}, labels {dense.friction.shape}"
             )
-        mask = (dense.friction > 0) & (dense.friction <= max_friction) & ~collision
-        idx = np.nonzero(mask)
-        keep = _subset(len(idx[0]), max_per_object, rng)
-        idx = tuple(i[keep] for i in idx)
-        if len(idx[0]) == 0:
-            return None
-        offsets = dense.offsets[idx]
-        views = graspnet_views(dense.friction.shape[1])[idx[1]]
-        rotations = viewpoint_to_matrix(-views, offsets[:, 0])
-        return (1.1 - dense.friction[idx], offsets[:, 2], offsets[:, 1], dense.points[idx[0]], rotations)
+        return dense.grasps(collision, max_friction, max_per_object, rng)
 
     # ------------------------------------------------------------------ models
     @functools.lru_cache(maxsize=512)  # noqa: B019 - one layout object lives for a whole training run
@@ -458,9 +403,3 @@ def _ply_normals(geom, count: int) -> np.ndarray:
     if raw is not None and all(k in raw.dtype.names for k in ("nx", "ny", "nz")):
         return np.stack([raw["nx"], raw["ny"], raw["nz"]], axis=1).astype(np.float64)
     return np.zeros((count, 3))
-
-
-def _subset(count: int, limit: int | None, rng: np.random.Generator) -> np.ndarray:
-    if limit is None or count <= limit:
-        return np.arange(count)
-    return np.sort(rng.choice(count, size=limit, replace=False))

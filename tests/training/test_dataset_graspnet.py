@@ -10,7 +10,8 @@ import pytest
 import scipy.io
 import trimesh
 
-from training.dataset import GraspNetLayout, graspnet_views
+from training.dataset import GraspNetLayout
+from training.graspnet_labels import graspnet_views
 
 W, H = 64, 36
 OBJ_POSE = np.array([[0.0, -1.0, 0.0, 0.05], [1.0, 0.0, 0.0, -0.02], [0.0, 0.0, 1.0, 0.6], [0, 0, 0, 1]])
