@@ -2,7 +2,7 @@
 
 Every set under ``../shared/data/real`` (found from its ``manifest.json``, or from folders holding an
 ``intrinsics.json``) is run through the detector and, side by side in the same run, through the analytic
-antipodal baseline (``training/baseline.py``). Each of the top-k grasps is judged by DESIGN §6.1
+antipodal baseline (``model/baseline.py``). Each of the top-k grasps is judged by DESIGN §6.1
 (:mod:`benchmarks.real_judge`): collision, empty, table, off-object, else good. "On an object" uses the
 frame's object mask where it ships one (gqcnn ``objmask.png``); elsewhere (nvlabs) §6.1's fallback, points
 more than 1.5 cm above the dominant plane inside the image hull of its inliers, which is how the held-back
@@ -332,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = {n: variant_options(n, base) for n in names}
     methods: dict[str, Method] = {n: model_method(detector, o, args.rgb) for n, o in chosen.items()}
     if not args.no_baseline:
-        from training.baseline import AntipodalBaseline
+        from model.baseline import AntipodalBaseline
 
         chosen["baseline"] = plain
         methods["baseline"] = model_method(AntipodalBaseline(), plain)

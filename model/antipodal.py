@@ -1,7 +1,7 @@
 """Antipodal contact geometry on the observed cloud: surface normals and a per-grasp contact score.
 
 The score is the analytic baseline's two-contact test (dex-net's antipodal criterion, see
-``training/baseline.py``) applied to a grasp the network proposed: among the observed points between the
+``model/baseline.py``) applied to a grasp the network proposed: among the observed points between the
 jaws, the outermost ones on each side (within :data:`CONTACT_BAND_M` of the extreme along the closing
 axis) are where the jaws touch first; their mean outward normal should point along the closing axis,
 away from the other jaw. With ``c`` the cosine of the worse of the two contacts,

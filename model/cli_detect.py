@@ -4,7 +4,7 @@ Example:
     e3grasp detect --rgb color.png --depth depth.png --intrinsics K.json --depth-scale 0.001 \\
         --top-k 10 --output grasps.json
 
-``--method baseline`` runs the analytic antipodal sampler (``training/baseline.py``) instead of E3GNet, with
+``--method baseline`` runs the analytic antipodal sampler (``model/baseline.py``) instead of E3GNet, with
 the same options and the same JSON document (its ``model_id`` is ``antipodal-baseline``).
 """
 
@@ -137,7 +137,7 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
 def _build_detector(args: argparse.Namespace) -> Any:
     """The E3GNet detector or, with ``--method baseline``, the analytic baseline (same ``detect``)."""
     if args.method == "baseline":
-        from training.baseline import AntipodalBaseline
+        from model.baseline import AntipodalBaseline
 
         return AntipodalBaseline()
     from model.detector import GraspDetector

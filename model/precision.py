@@ -77,9 +77,9 @@ def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRA
     if data_root is None and DEFAULT_CALIBRATION_DATA.is_dir():
         data_root = DEFAULT_CALIBRATION_DATA
     if data_root is not None and Path(data_root).is_dir():
-        from training.dataset import GraspNetLayout  # lazy: only for calibration
+        from model.graspnet_views import GraspNetViews  # lazy: only for calibration
 
-        layout = GraspNetLayout(data_root)
+        layout = GraspNetViews(data_root)
         train = layout.scene_ids("train")
         if train:
             frames = []

@@ -9,7 +9,7 @@ service → model ← training, and all three → the client package (the contra
 
 Every ``import`` and ``from … import`` counts, also the ones inside functions (a lazy import is still a
 dependency). Relative imports stay inside their own package and are not checked. ``KNOWN_EXCEPTIONS``
-names the two lazy imports that break the model rule today (docs/architecture.md); nothing else may.
+would name a tolerated break of a rule, with its reason; it is empty.
 """
 
 from __future__ import annotations
@@ -28,11 +28,8 @@ RULES: dict[Path, frozenset[str]] = {
     Path("model"): frozenset({"service", "training"}),
 }
 
-# (file, imported package): why it is tolerated for now. Lazy imports, reached only from the CLI.
-KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("model/cli_detect.py", "training"): "e3grasp detect --method baseline runs training.baseline",
-    ("model/precision.py", "training"): "int8 calibration reads frames through training.dataset",
-}
+# (file, imported package): why it is tolerated for now. None today; a new entry needs a reason here.
+KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {}
 
 
 def imported_roots(source: str, filename: str = "<string>") -> list[tuple[int, str]]:

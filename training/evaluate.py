@@ -259,7 +259,7 @@ def _load_method(name: str, weights: str | None) -> Any:
     if name == "labels":
         return LabelOracle()
     if name == "baseline":
-        from training.baseline import AntipodalBaseline
+        from model.baseline import AntipodalBaseline
 
         return AntipodalBaseline()
     from model.detector import GraspDetector  # lazy: torch only for the model

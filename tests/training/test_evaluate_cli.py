@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from e3grasp.cli import main as e3grasp_main
+from model.baseline import AntipodalBaseline, estimate_normals, remove_dominant_plane
 from model.geometry import depth_to_points
 from model.gripper import grasp_collisions
 from model.types import DetectOptions, InputError
-from training.baseline import AntipodalBaseline, estimate_normals, remove_dominant_plane
 from training.eval.primitives import table_block
 from training.eval.toy_scene import ToyLayout
 from training.evaluate import evaluate_method, view_table_points
