@@ -221,7 +221,7 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
     """Replaced loops vs batched code, interleaved: post-processing (collision + NMS) and FPS."""
     import numpy as np
 
-    from benchmarks.reference_postprocess import grasp_collisions_loop
+    from benchmarks.reference_postprocess import grasp_collisions_loop, grasp_nms_loop
     from model import postprocess as pp
     from model import proposals
     from model.gripper import grasp_collisions
@@ -249,7 +249,7 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
             detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
 
     variants = {
-        "post_loop": (post, [(pp, "grasp_collisions", grasp_collisions_loop), (pp, "grasp_nms", _nms_loop)]),
+        "post_loop": (post, [(pp, "grasp_collisions", grasp_collisions_loop), (pp, "grasp_nms", grasp_nms_loop)]),
         "post_batched": (post, [(pp, "grasp_collisions", grasp_collisions), (pp, "grasp_nms", pp.grasp_nms)]),
         "propose_loop": (propose, [(proposals, "farthest_point_sample", _farthest_point_sample_loop)]),
         "propose_batched": (propose, [(proposals, "farthest_point_sample", farthest_point_sample)]),
@@ -279,30 +279,6 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
         "post_speedup": round(p50["post_loop"] / p50["post_batched"], 2),
         "propose_speedup": round(p50["propose_loop"] / p50["propose_batched"], 2),
     }
-
-
-def _nms_loop(grasps: Any, distance: float, angle_deg: float) -> Any:
-    """The per-grasp greedy NMS loop that ``model.postprocess.grasp_nms`` replaced (for ``--ab``)."""
-    import numpy as np
-
-    from model.geometry import rotation_angle_between
-
-    n = len(grasps)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    order = np.argsort(-grasps.scores, kind="stable")
-    t = grasps.translations[order]
-    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
-    suppress = close & (
-        rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
-    )
-    keep = np.ones(n, dtype=bool)
-    for i in range(n):
-        if keep[i]:
-            later = suppress[i].copy()
-            later[: i + 1] = False
-            keep &= ~later
-    return order[keep]
 
 
 def add_common_args(p: argparse.ArgumentParser) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model.geometry import rotation_angle_between
 from model.gripper import (
     CollisionResult,
     GripperGeometry,
@@ -133,3 +134,25 @@ def grasp_collisions_loop(
         colliding[i] = np.count_nonzero(fingers | behind)
         between[i] = np.count_nonzero(along_fingers & (abs_y <= half_w))
     return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)
+
+
+def grasp_nms_loop(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
+    """The per-grasp greedy NMS loop that ``model.postprocess.grasp_nms`` replaced (indices kept, best first).
+
+    Kept for ``tests/model/test_postprocess_vectorised.py`` and ``bench model --ab``.
+    """
+    n = len(grasps)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-grasps.scores, kind="stable")
+    t = grasps.translations[order]
+    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
+    similar = rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
+    suppress = close & similar
+    keep = np.ones(n, dtype=bool)
+    for i in range(n):
+        if keep[i]:
+            later = suppress[i].copy()
+            later[: i + 1] = False
+            keep &= ~later
+    return order[keep]

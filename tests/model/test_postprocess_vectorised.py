@@ -20,10 +20,9 @@ import numpy as np
 import pytest
 from e3grasp_client.grasps import Grasps
 
-from benchmarks.reference_postprocess import grasp_collisions_loop
+from benchmarks.reference_postprocess import grasp_collisions_loop, grasp_nms_loop
 from model import postprocess as pp
 from model.config import E3GNetConfig
-from model.geometry import rotation_angle_between
 from model.gripper import (
     GRASPNET_EVAL_GRIPPER,
     GripperGeometry,
@@ -89,25 +88,6 @@ def _voxel_reference(points: np.ndarray, voxel_size: float) -> np.ndarray:
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=len(counts)) for k in range(3)], axis=1)
     return sums / counts[:, None]
-
-
-def _nms_reference(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
-    """The per-grasp greedy loop that ``grasp_nms`` replaced."""
-    n = len(grasps)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    order = np.argsort(-grasps.scores, kind="stable")
-    t = grasps.translations[order]
-    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
-    similar = rotation_angle_between(grasps.rotations[order], grasps.rotations[order]) < np.deg2rad(angle_deg)
-    suppress = close & similar
-    keep = np.ones(n, dtype=bool)
-    for i in range(n):
-        if keep[i]:
-            later = suppress[i].copy()
-            later[: i + 1] = False
-            keep &= ~later
-    return order[keep]
 
 
 def _assert_same(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry, **kwargs: object) -> None:
@@ -200,7 +180,7 @@ def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str) -> Non
     candidates = _recorded(name)
     for distance, angle in ((0.03, 30.0), (0.01, 10.0), (0.1, 60.0)):
         np.testing.assert_array_equal(
-            pp.grasp_nms(candidates, distance, angle), _nms_reference(candidates, distance, angle)
+            pp.grasp_nms(candidates, distance, angle), grasp_nms_loop(candidates, distance, angle)
         )
 
 
@@ -210,10 +190,10 @@ def test_vectorised_nms_equals_the_loop_on_chains() -> None:
     n = 60
     t = np.column_stack([np.arange(n) * 0.02, np.zeros(n), np.full(n, 0.5)])
     grasps = Grasps(np.linspace(1, 0.1, n), np.full(n, 0.05), t, np.tile(np.eye(3), (n, 1, 1)))
-    np.testing.assert_array_equal(pp.grasp_nms(grasps, 0.03, 30.0), _nms_reference(grasps, 0.03, 30.0))
+    np.testing.assert_array_equal(pp.grasp_nms(grasps, 0.03, 30.0), grasp_nms_loop(grasps, 0.03, 30.0))
     assert pp.grasp_nms(grasps, 0.03, 30.0).tolist() == list(range(0, n, 2))
     shuffled = grasps[rng.permutation(n)]
-    np.testing.assert_array_equal(pp.grasp_nms(shuffled, 0.03, 30.0), _nms_reference(shuffled, 0.03, 30.0))
+    np.testing.assert_array_equal(pp.grasp_nms(shuffled, 0.03, 30.0), grasp_nms_loop(shuffled, 0.03, 30.0))
 
 
 @pytest.mark.parametrize("name", FRAMES)
@@ -224,7 +204,7 @@ def test_postprocess_output_unchanged(name: str, monkeypatch: pytest.MonkeyPatch
     args = (prep.cloud_depth_m, prep.cloud_intrinsics, prep.source_intrinsics, DetectOptions(), SERVICE_GRIPPER)
     got = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
     monkeypatch.setattr(pp, "grasp_collisions", grasp_collisions_loop)
-    monkeypatch.setattr(pp, "grasp_nms", _nms_reference)
+    monkeypatch.setattr(pp, "grasp_nms", grasp_nms_loop)
     expected = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
     assert len(got) > 0
     for field in ("scores", "widths", "translations", "rotations"):
