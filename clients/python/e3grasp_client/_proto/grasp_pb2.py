@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import struct_pb2 as google_dot_protobuf_dot_struct__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x65\x33grasp/v1/grasp.proto\x12\ne3grasp.v1\x1a\x1cgoogle/protobuf/struct.proto\"B\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\"<\n\x04Mask\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12&\n\x08\x65ncoding\x18\x02 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\"\x86\x05\n\rDetectOptions\x12\x17\n\nmax_grasps\x18\x01 \x01(\rH\x00\x88\x01\x01\x12\x16\n\tmin_score\x18\x02 \x01(\x01H\x01\x88\x01\x01\x12\x19\n\x0cnms_distance\x18\x03 \x01(\x01H\x02\x88\x01\x01\x12\x1a\n\rnms_angle_deg\x18\x04 \x01(\x01H\x03\x88\x01\x01\x12\x16\n\tmin_width\x18\x05 \x01(\x01H\x04\x88\x01\x01\x12\x16\n\tmax_width\x18\x06 \x01(\x01H\x05\x88\x01\x01\x12\x1c\n\x0f\x63ollision_check\x18\x07 \x01(\x08H\x06\x88\x01\x01\x12\x0b\n\x03roi\x18\x08 \x03(\x01\x12\x12\n\nextrinsics\x18\t \x03(\x01\x12\x1a\n\rbase_frame_id\x18\n \x01(\tH\x07\x88\x01\x01\x12(\n\x0eworkspace_mask\x18\x0b \x01(\x0b\x32\x10.e3grasp.v1.Mask\x12%\n\x0bobject_mask\x18\x0c \x01(\x0b\x32\x10.e3grasp.v1.Mask\x12\x16\n\tworkspace\x18\r \x01(\tH\x08\x88\x01\x01\x12\x15\n\rworkspace_box\x18\x0e \x03(\x01\x12 \n\x13workspace_box_frame\x18\x0f \x01(\tH\t\x88\x01\x01\x12\x11\n\x04rank\x18\x10 \x01(\tH\n\x88\x01\x01\x12\x12\n\x05track\x18\x14 \x01(\x08H\x0b\x88\x01\x01\x42\r\n\x0b_max_graspsB\x0c\n\n_min_scoreB\x0f\n\r_nms_distanceB\x10\n\x0e_nms_angle_degB\x0c\n\n_min_widthB\x0c\n\n_max_widthB\x12\n\x10_collision_checkB\x10\n\x0e_base_frame_idB\x0c\n\n_workspaceB\x16\n\x14_workspace_box_frameB\x07\n\x05_rankB\x08\n\x06_track\"\x8e\x03\n\rDetectRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x0b\n\x03rgb\x18\x02 \x01(\x0c\x12*\n\x0crgb_encoding\x18\x03 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\x12\r\n\x05\x64\x65pth\x18\x04 \x01(\x0c\x12,\n\x0e\x64\x65pth_encoding\x18\x05 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\x12+\n\x0b\x64\x65pth_dtype\x18\x06 \x01(\x0e\x32\x16.e3grasp.v1.DepthDtype\x12\x0e\n\x06height\x18\x07 \x01(\r\x12\r\n\x05width\x18\x08 \x01(\r\x12\x18\n\x0b\x64\x65pth_scale\x18\t \x01(\x01H\x00\x88\x01\x01\x12\x30\n\nintrinsics\x18\n \x01(\x0b\x32\x1c.e3grasp.v1.CameraIntrinsics\x12*\n\x07options\x18\x0b \x01(\x0b\x32\x19.e3grasp.v1.DetectOptions\x12\x10\n\x08\x66rame_id\x18\x0c \x01(\t\x12\r\n\x05stamp\x18\r \x01(\x01\x42\x0e\n\x0c_depth_scale\"\'\n\x04Vec3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"8\n\nQuaternion\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\x12\t\n\x01w\x18\x04 \x01(\x01\"\xc7\x01\n\x05Grasp\x12\r\n\x05score\x18\x01 \x01(\x02\x12\r\n\x05width\x18\x02 \x01(\x02\x12\x0e\n\x06height\x18\x03 \x01(\x02\x12\r\n\x05\x64\x65pth\x18\x04 \x01(\x02\x12\"\n\x08position\x18\x05 \x01(\x0b\x32\x10.e3grasp.v1.Vec3\x12+\n\x0borientation\x18\x06 \x01(\x0b\x32\x16.e3grasp.v1.Quaternion\x12\x11\n\tobject_id\x18\x07 \x01(\x05\x12\x10\n\x08track_id\x18\x08 \x01(\x03\x12\x0b\n\x03\x61ge\x18\t \x01(\r\"5\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\r\n\x05\x66ield\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\"\xad\x03\n\x0e\x44\x65tectResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x10\n\x08model_id\x18\x02 \x01(\t\x12\x10\n\x08\x66rame_id\x18\x03 \x01(\t\x12\r\n\x05stamp\x18\x04 \x01(\x01\x12!\n\x06grasps\x18\x05 \x03(\x0b\x32\x11.e3grasp.v1.Grasp\x12\x15\n\rbase_frame_id\x18\x06 \x01(\t\x12&\n\x0bgrasps_base\x18\x07 \x03(\x0b\x32\x11.e3grasp.v1.Grasp\x12=\n\ntimings_ms\x18\x08 \x03(\x0b\x32).e3grasp.v1.DetectResponse.TimingsMsEntry\x12\x10\n\x08warnings\x18\t \x03(\t\x12\x30\n\x0f\x61pplied_options\x18\n \x01(\x0b\x32\x17.google.protobuf.Struct\x12\x1b\n\x13\x64ropped_request_ids\x18\x0b \x03(\t\x12 \n\x05\x65rror\x18\x0c \x01(\x0b\x32\x11.e3grasp.v1.Error\x1a\x30\n\x0eTimingsMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x15\n\x13GetModelInfoRequest\"\xb3\x01\n\tModelInfo\x12\x10\n\x08model_id\x18\x01 \x01(\t\x12\x0f\n\x07variant\x18\x02 \x01(\t\x12\x13\n\x0binput_width\x18\x03 \x01(\r\x12\x14\n\x0cinput_height\x18\x04 \x01(\r\x12\x16\n\x0emax_batch_size\x18\x05 \x01(\r\x12\x19\n\x11max_request_bytes\x18\x06 \x01(\x04\x12%\n\x04info\x18\x07 \x01(\x0b\x32\x17.google.protobuf.Struct*[\n\x08\x45ncoding\x12\x18\n\x14\x45NCODING_UNSPECIFIED\x10\x00\x12\x10\n\x0c\x45NCODING_RAW\x10\x01\x12\x10\n\x0c\x45NCODING_PNG\x10\x02\x12\x11\n\rENCODING_JPEG\x10\x03*Z\n\nDepthDtype\x12\x1b\n\x17\x44\x45PTH_DTYPE_UNSPECIFIED\x10\x00\x12\x16\n\x12\x44\x45PTH_DTYPE_UINT16\x10\x01\x12\x17\n\x13\x44\x45PTH_DTYPE_FLOAT32\x10\x02\x32\xe4\x01\n\x0eGraspDetection\x12?\n\x06\x44\x65tect\x12\x19.e3grasp.v1.DetectRequest\x1a\x1a.e3grasp.v1.DetectResponse\x12I\n\x0c\x44\x65tectStream\x12\x19.e3grasp.v1.DetectRequest\x1a\x1a.e3grasp.v1.DetectResponse(\x01\x30\x01\x12\x46\n\x0cGetModelInfo\x12\x1f.e3grasp.v1.GetModelInfoRequest\x1a\x15.e3grasp.v1.ModelInfob\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x65\x33grasp/v1/grasp.proto\x12\ne3grasp.v1\x1a\x1cgoogle/protobuf/struct.proto\"B\n\x10\x43\x61meraIntrinsics\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\"<\n\x04Mask\x12\x0c\n\x04\x64\x61ta\x18\x01 \x01(\x0c\x12&\n\x08\x65ncoding\x18\x02 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\"\x86\x05\n\rDetectOptions\x12\x17\n\nmax_grasps\x18\x01 \x01(\rH\x00\x88\x01\x01\x12\x16\n\tmin_score\x18\x02 \x01(\x01H\x01\x88\x01\x01\x12\x19\n\x0cnms_distance\x18\x03 \x01(\x01H\x02\x88\x01\x01\x12\x1a\n\rnms_angle_deg\x18\x04 \x01(\x01H\x03\x88\x01\x01\x12\x16\n\tmin_width\x18\x05 \x01(\x01H\x04\x88\x01\x01\x12\x16\n\tmax_width\x18\x06 \x01(\x01H\x05\x88\x01\x01\x12\x1c\n\x0f\x63ollision_check\x18\x07 \x01(\x08H\x06\x88\x01\x01\x12\x0b\n\x03roi\x18\x08 \x03(\x01\x12\x12\n\nextrinsics\x18\t \x03(\x01\x12\x1a\n\rbase_frame_id\x18\n \x01(\tH\x07\x88\x01\x01\x12(\n\x0eworkspace_mask\x18\x0b \x01(\x0b\x32\x10.e3grasp.v1.Mask\x12%\n\x0bobject_mask\x18\x0c \x01(\x0b\x32\x10.e3grasp.v1.Mask\x12\x16\n\tworkspace\x18\r \x01(\tH\x08\x88\x01\x01\x12\x15\n\rworkspace_box\x18\x0e \x03(\x01\x12 \n\x13workspace_box_frame\x18\x0f \x01(\tH\t\x88\x01\x01\x12\x11\n\x04rank\x18\x10 \x01(\tH\n\x88\x01\x01\x12\x12\n\x05track\x18\x14 \x01(\x08H\x0b\x88\x01\x01\x42\r\n\x0b_max_graspsB\x0c\n\n_min_scoreB\x0f\n\r_nms_distanceB\x10\n\x0e_nms_angle_degB\x0c\n\n_min_widthB\x0c\n\n_max_widthB\x12\n\x10_collision_checkB\x10\n\x0e_base_frame_idB\x0c\n\n_workspaceB\x16\n\x14_workspace_box_frameB\x07\n\x05_rankB\x08\n\x06_track\"\xec\x03\n\rDetectRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x0b\n\x03rgb\x18\x02 \x01(\x0c\x12*\n\x0crgb_encoding\x18\x03 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\x12\r\n\x05\x64\x65pth\x18\x04 \x01(\x0c\x12,\n\x0e\x64\x65pth_encoding\x18\x05 \x01(\x0e\x32\x14.e3grasp.v1.Encoding\x12+\n\x0b\x64\x65pth_dtype\x18\x06 \x01(\x0e\x32\x16.e3grasp.v1.DepthDtype\x12\x0e\n\x06height\x18\x07 \x01(\r\x12\r\n\x05width\x18\x08 \x01(\r\x12\x18\n\x0b\x64\x65pth_scale\x18\t \x01(\x01H\x00\x88\x01\x01\x12\x30\n\nintrinsics\x18\n \x01(\x0b\x32\x1c.e3grasp.v1.CameraIntrinsics\x12*\n\x07options\x18\x0b \x01(\x0b\x32\x19.e3grasp.v1.DetectOptions\x12\x10\n\x08\x66rame_id\x18\x0c \x01(\t\x12\r\n\x05stamp\x18\r \x01(\x01\x12,\n\x07rgb_shm\x18\x0e \x01(\x0b\x32\x1b.e3grasp.v1.SharedMemoryRef\x12.\n\tdepth_shm\x18\x0f \x01(\x0b\x32\x1b.e3grasp.v1.SharedMemoryRefB\x0e\n\x0c_depth_scale\"D\n\x0fSharedMemoryRef\x12\x0e\n\x06region\x18\x01 \x01(\t\x12\x0e\n\x06offset\x18\x02 \x01(\x04\x12\x11\n\tbyte_size\x18\x03 \x01(\x04\">\n\x1bRegisterSharedMemoryRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x11\n\tbyte_size\x18\x02 \x01(\x04\"-\n\x1dUnregisterSharedMemoryRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\")\n\x19SharedMemoryStatusRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"G\n\x12SharedMemoryRegion\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x11\n\tbyte_size\x18\x02 \x01(\x04\x12\x10\n\x08requests\x18\x03 \x01(\x04\"V\n\x12SharedMemoryStatus\x12\x0f\n\x07\x65nabled\x18\x01 \x01(\x08\x12/\n\x07regions\x18\x02 \x03(\x0b\x32\x1e.e3grasp.v1.SharedMemoryRegion\"\'\n\x04Vec3\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\"8\n\nQuaternion\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x01(\x01\x12\t\n\x01w\x18\x04 \x01(\x01\"\xc7\x01\n\x05Grasp\x12\r\n\x05score\x18\x01 \x01(\x02\x12\r\n\x05width\x18\x02 \x01(\x02\x12\x0e\n\x06height\x18\x03 \x01(\x02\x12\r\n\x05\x64\x65pth\x18\x04 \x01(\x02\x12\"\n\x08position\x18\x05 \x01(\x0b\x32\x10.e3grasp.v1.Vec3\x12+\n\x0borientation\x18\x06 \x01(\x0b\x32\x16.e3grasp.v1.Quaternion\x12\x11\n\tobject_id\x18\x07 \x01(\x05\x12\x10\n\x08track_id\x18\x08 \x01(\x03\x12\x0b\n\x03\x61ge\x18\t \x01(\r\"5\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\r\n\x05\x66ield\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\"\xad\x03\n\x0e\x44\x65tectResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x10\n\x08model_id\x18\x02 \x01(\t\x12\x10\n\x08\x66rame_id\x18\x03 \x01(\t\x12\r\n\x05stamp\x18\x04 \x01(\x01\x12!\n\x06grasps\x18\x05 \x03(\x0b\x32\x11.e3grasp.v1.Grasp\x12\x15\n\rbase_frame_id\x18\x06 \x01(\t\x12&\n\x0bgrasps_base\x18\x07 \x03(\x0b\x32\x11.e3grasp.v1.Grasp\x12=\n\ntimings_ms\x18\x08 \x03(\x0b\x32).e3grasp.v1.DetectResponse.TimingsMsEntry\x12\x10\n\x08warnings\x18\t \x03(\t\x12\x30\n\x0f\x61pplied_options\x18\n \x01(\x0b\x32\x17.google.protobuf.Struct\x12\x1b\n\x13\x64ropped_request_ids\x18\x0b \x03(\t\x12 \n\x05\x65rror\x18\x0c \x01(\x0b\x32\x11.e3grasp.v1.Error\x1a\x30\n\x0eTimingsMsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x15\n\x13GetModelInfoRequest\"\xb3\x01\n\tModelInfo\x12\x10\n\x08model_id\x18\x01 \x01(\t\x12\x0f\n\x07variant\x18\x02 \x01(\t\x12\x13\n\x0binput_width\x18\x03 \x01(\r\x12\x14\n\x0cinput_height\x18\x04 \x01(\r\x12\x16\n\x0emax_batch_size\x18\x05 \x01(\r\x12\x19\n\x11max_request_bytes\x18\x06 \x01(\x04\x12%\n\x04info\x18\x07 \x01(\x0b\x32\x17.google.protobuf.Struct*[\n\x08\x45ncoding\x12\x18\n\x14\x45NCODING_UNSPECIFIED\x10\x00\x12\x10\n\x0c\x45NCODING_RAW\x10\x01\x12\x10\n\x0c\x45NCODING_PNG\x10\x02\x12\x11\n\rENCODING_JPEG\x10\x03*Z\n\nDepthDtype\x12\x1b\n\x17\x44\x45PTH_DTYPE_UNSPECIFIED\x10\x00\x12\x16\n\x12\x44\x45PTH_DTYPE_UINT16\x10\x01\x12\x17\n\x13\x44\x45PTH_DTYPE_FLOAT32\x10\x02\x32\x8a\x04\n\x0eGraspDetection\x12?\n\x06\x44\x65tect\x12\x19.e3grasp.v1.DetectRequest\x1a\x1a.e3grasp.v1.DetectResponse\x12I\n\x0c\x44\x65tectStream\x12\x19.e3grasp.v1.DetectRequest\x1a\x1a.e3grasp.v1.DetectResponse(\x01\x30\x01\x12\x46\n\x0cGetModelInfo\x12\x1f.e3grasp.v1.GetModelInfoRequest\x1a\x15.e3grasp.v1.ModelInfo\x12_\n\x14RegisterSharedMemory\x12\'.e3grasp.v1.RegisterSharedMemoryRequest\x1a\x1e.e3grasp.v1.SharedMemoryStatus\x12\x63\n\x16UnregisterSharedMemory\x12).e3grasp.v1.UnregisterSharedMemoryRequest\x1a\x1e.e3grasp.v1.SharedMemoryStatus\x12^\n\x15GetSharedMemoryStatus\x12%.e3grasp.v1.SharedMemoryStatusRequest\x1a\x1e.e3grasp.v1.SharedMemoryStatusb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,10 +34,10 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._loaded_options = None
   _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._serialized_options = b'8\001'
-  _globals['_ENCODING']._serialized_start=2241
-  _globals['_ENCODING']._serialized_end=2332
-  _globals['_DEPTHDTYPE']._serialized_start=2334
-  _globals['_DEPTHDTYPE']._serialized_end=2424
+  _globals['_ENCODING']._serialized_start=2720
+  _globals['_ENCODING']._serialized_end=2811
+  _globals['_DEPTHDTYPE']._serialized_start=2813
+  _globals['_DEPTHDTYPE']._serialized_end=2903
   _globals['_CAMERAINTRINSICS']._serialized_start=68
   _globals['_CAMERAINTRINSICS']._serialized_end=134
   _globals['_MASK']._serialized_start=136
@@ -45,23 +45,35 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_DETECTOPTIONS']._serialized_start=199
   _globals['_DETECTOPTIONS']._serialized_end=845
   _globals['_DETECTREQUEST']._serialized_start=848
-  _globals['_DETECTREQUEST']._serialized_end=1246
-  _globals['_VEC3']._serialized_start=1248
-  _globals['_VEC3']._serialized_end=1287
-  _globals['_QUATERNION']._serialized_start=1289
-  _globals['_QUATERNION']._serialized_end=1345
-  _globals['_GRASP']._serialized_start=1348
-  _globals['_GRASP']._serialized_end=1547
-  _globals['_ERROR']._serialized_start=1549
-  _globals['_ERROR']._serialized_end=1602
-  _globals['_DETECTRESPONSE']._serialized_start=1605
-  _globals['_DETECTRESPONSE']._serialized_end=2034
-  _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._serialized_start=1986
-  _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._serialized_end=2034
-  _globals['_GETMODELINFOREQUEST']._serialized_start=2036
-  _globals['_GETMODELINFOREQUEST']._serialized_end=2057
-  _globals['_MODELINFO']._serialized_start=2060
-  _globals['_MODELINFO']._serialized_end=2239
-  _globals['_GRASPDETECTION']._serialized_start=2427
-  _globals['_GRASPDETECTION']._serialized_end=2655
+  _globals['_DETECTREQUEST']._serialized_end=1340
+  _globals['_SHAREDMEMORYREF']._serialized_start=1342
+  _globals['_SHAREDMEMORYREF']._serialized_end=1410
+  _globals['_REGISTERSHAREDMEMORYREQUEST']._serialized_start=1412
+  _globals['_REGISTERSHAREDMEMORYREQUEST']._serialized_end=1474
+  _globals['_UNREGISTERSHAREDMEMORYREQUEST']._serialized_start=1476
+  _globals['_UNREGISTERSHAREDMEMORYREQUEST']._serialized_end=1521
+  _globals['_SHAREDMEMORYSTATUSREQUEST']._serialized_start=1523
+  _globals['_SHAREDMEMORYSTATUSREQUEST']._serialized_end=1564
+  _globals['_SHAREDMEMORYREGION']._serialized_start=1566
+  _globals['_SHAREDMEMORYREGION']._serialized_end=1637
+  _globals['_SHAREDMEMORYSTATUS']._serialized_start=1639
+  _globals['_SHAREDMEMORYSTATUS']._serialized_end=1725
+  _globals['_VEC3']._serialized_start=1727
+  _globals['_VEC3']._serialized_end=1766
+  _globals['_QUATERNION']._serialized_start=1768
+  _globals['_QUATERNION']._serialized_end=1824
+  _globals['_GRASP']._serialized_start=1827
+  _globals['_GRASP']._serialized_end=2026
+  _globals['_ERROR']._serialized_start=2028
+  _globals['_ERROR']._serialized_end=2081
+  _globals['_DETECTRESPONSE']._serialized_start=2084
+  _globals['_DETECTRESPONSE']._serialized_end=2513
+  _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._serialized_start=2465
+  _globals['_DETECTRESPONSE_TIMINGSMSENTRY']._serialized_end=2513
+  _globals['_GETMODELINFOREQUEST']._serialized_start=2515
+  _globals['_GETMODELINFOREQUEST']._serialized_end=2536
+  _globals['_MODELINFO']._serialized_start=2539
+  _globals['_MODELINFO']._serialized_end=2718
+  _globals['_GRASPDETECTION']._serialized_start=2906
+  _globals['_GRASPDETECTION']._serialized_end=3428
 # @@protoc_insertion_point(module_scope)

@@ -87,7 +87,7 @@ class DetectOptions(_message.Message):
     def __init__(self, max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., collision_check: _Optional[bool] = ..., roi: _Optional[_Iterable[float]] = ..., extrinsics: _Optional[_Iterable[float]] = ..., base_frame_id: _Optional[str] = ..., workspace_mask: _Optional[_Union[Mask, _Mapping]] = ..., object_mask: _Optional[_Union[Mask, _Mapping]] = ..., workspace: _Optional[str] = ..., workspace_box: _Optional[_Iterable[float]] = ..., workspace_box_frame: _Optional[str] = ..., rank: _Optional[str] = ..., track: _Optional[bool] = ...) -> None: ...
 
 class DetectRequest(_message.Message):
-    __slots__ = ("request_id", "rgb", "rgb_encoding", "depth", "depth_encoding", "depth_dtype", "height", "width", "depth_scale", "intrinsics", "options", "frame_id", "stamp")
+    __slots__ = ("request_id", "rgb", "rgb_encoding", "depth", "depth_encoding", "depth_dtype", "height", "width", "depth_scale", "intrinsics", "options", "frame_id", "stamp", "rgb_shm", "depth_shm")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     RGB_FIELD_NUMBER: _ClassVar[int]
     RGB_ENCODING_FIELD_NUMBER: _ClassVar[int]
@@ -101,6 +101,8 @@ class DetectRequest(_message.Message):
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
     FRAME_ID_FIELD_NUMBER: _ClassVar[int]
     STAMP_FIELD_NUMBER: _ClassVar[int]
+    RGB_SHM_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_SHM_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     rgb: bytes
     rgb_encoding: Encoding
@@ -114,7 +116,57 @@ class DetectRequest(_message.Message):
     options: DetectOptions
     frame_id: str
     stamp: float
-    def __init__(self, request_id: _Optional[str] = ..., rgb: _Optional[bytes] = ..., rgb_encoding: _Optional[_Union[Encoding, str]] = ..., depth: _Optional[bytes] = ..., depth_encoding: _Optional[_Union[Encoding, str]] = ..., depth_dtype: _Optional[_Union[DepthDtype, str]] = ..., height: _Optional[int] = ..., width: _Optional[int] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., options: _Optional[_Union[DetectOptions, _Mapping]] = ..., frame_id: _Optional[str] = ..., stamp: _Optional[float] = ...) -> None: ...
+    rgb_shm: SharedMemoryRef
+    depth_shm: SharedMemoryRef
+    def __init__(self, request_id: _Optional[str] = ..., rgb: _Optional[bytes] = ..., rgb_encoding: _Optional[_Union[Encoding, str]] = ..., depth: _Optional[bytes] = ..., depth_encoding: _Optional[_Union[Encoding, str]] = ..., depth_dtype: _Optional[_Union[DepthDtype, str]] = ..., height: _Optional[int] = ..., width: _Optional[int] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[CameraIntrinsics, _Mapping]] = ..., options: _Optional[_Union[DetectOptions, _Mapping]] = ..., frame_id: _Optional[str] = ..., stamp: _Optional[float] = ..., rgb_shm: _Optional[_Union[SharedMemoryRef, _Mapping]] = ..., depth_shm: _Optional[_Union[SharedMemoryRef, _Mapping]] = ...) -> None: ...
+
+class SharedMemoryRef(_message.Message):
+    __slots__ = ("region", "offset", "byte_size")
+    REGION_FIELD_NUMBER: _ClassVar[int]
+    OFFSET_FIELD_NUMBER: _ClassVar[int]
+    BYTE_SIZE_FIELD_NUMBER: _ClassVar[int]
+    region: str
+    offset: int
+    byte_size: int
+    def __init__(self, region: _Optional[str] = ..., offset: _Optional[int] = ..., byte_size: _Optional[int] = ...) -> None: ...
+
+class RegisterSharedMemoryRequest(_message.Message):
+    __slots__ = ("name", "byte_size")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    BYTE_SIZE_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    byte_size: int
+    def __init__(self, name: _Optional[str] = ..., byte_size: _Optional[int] = ...) -> None: ...
+
+class UnregisterSharedMemoryRequest(_message.Message):
+    __slots__ = ("name",)
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    def __init__(self, name: _Optional[str] = ...) -> None: ...
+
+class SharedMemoryStatusRequest(_message.Message):
+    __slots__ = ("name",)
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    def __init__(self, name: _Optional[str] = ...) -> None: ...
+
+class SharedMemoryRegion(_message.Message):
+    __slots__ = ("name", "byte_size", "requests")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    BYTE_SIZE_FIELD_NUMBER: _ClassVar[int]
+    REQUESTS_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    byte_size: int
+    requests: int
+    def __init__(self, name: _Optional[str] = ..., byte_size: _Optional[int] = ..., requests: _Optional[int] = ...) -> None: ...
+
+class SharedMemoryStatus(_message.Message):
+    __slots__ = ("enabled", "regions")
+    ENABLED_FIELD_NUMBER: _ClassVar[int]
+    REGIONS_FIELD_NUMBER: _ClassVar[int]
+    enabled: bool
+    regions: _containers.RepeatedCompositeFieldContainer[SharedMemoryRegion]
+    def __init__(self, enabled: _Optional[bool] = ..., regions: _Optional[_Iterable[_Union[SharedMemoryRegion, _Mapping]]] = ...) -> None: ...
 
 class Vec3(_message.Message):
     __slots__ = ("x", "y", "z")

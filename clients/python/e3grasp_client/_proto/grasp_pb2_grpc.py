@@ -49,6 +49,21 @@ class GraspDetectionStub:
                 request_serializer=e3grasp_dot_v1_dot_grasp__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=e3grasp_dot_v1_dot_grasp__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.RegisterSharedMemory = channel.unary_unary(
+                '/e3grasp.v1.GraspDetection/RegisterSharedMemory',
+                request_serializer=e3grasp_dot_v1_dot_grasp__pb2.RegisterSharedMemoryRequest.SerializeToString,
+                response_deserializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
+                _registered_method=True)
+        self.UnregisterSharedMemory = channel.unary_unary(
+                '/e3grasp.v1.GraspDetection/UnregisterSharedMemory',
+                request_serializer=e3grasp_dot_v1_dot_grasp__pb2.UnregisterSharedMemoryRequest.SerializeToString,
+                response_deserializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
+                _registered_method=True)
+        self.GetSharedMemoryStatus = channel.unary_unary(
+                '/e3grasp.v1.GraspDetection/GetSharedMemoryStatus',
+                request_serializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatusRequest.SerializeToString,
+                response_deserializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
+                _registered_method=True)
 
 
 class GraspDetectionServicer:
@@ -77,6 +92,27 @@ class GraspDetectionServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RegisterSharedMemory(self, request, context):
+        """Same-host shared memory (servers started with --shared-memory; docs/shared-memory.md). A client
+        creates a POSIX shared-memory region, registers it once, writes frames into it and sends
+        DetectRequests whose rgb_shm / depth_shm point into it: the pixels never cross the socket.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def UnregisterSharedMemory(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def GetSharedMemoryStatus(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GraspDetectionServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -94,6 +130,21 @@ def add_GraspDetectionServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=e3grasp_dot_v1_dot_grasp__pb2.GetModelInfoRequest.FromString,
                     response_serializer=e3grasp_dot_v1_dot_grasp__pb2.ModelInfo.SerializeToString,
+            ),
+            'RegisterSharedMemory': grpc.unary_unary_rpc_method_handler(
+                    servicer.RegisterSharedMemory,
+                    request_deserializer=e3grasp_dot_v1_dot_grasp__pb2.RegisterSharedMemoryRequest.FromString,
+                    response_serializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.SerializeToString,
+            ),
+            'UnregisterSharedMemory': grpc.unary_unary_rpc_method_handler(
+                    servicer.UnregisterSharedMemory,
+                    request_deserializer=e3grasp_dot_v1_dot_grasp__pb2.UnregisterSharedMemoryRequest.FromString,
+                    response_serializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.SerializeToString,
+            ),
+            'GetSharedMemoryStatus': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetSharedMemoryStatus,
+                    request_deserializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatusRequest.FromString,
+                    response_serializer=e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -177,6 +228,87 @@ class GraspDetection:
             '/e3grasp.v1.GraspDetection/GetModelInfo',
             e3grasp_dot_v1_dot_grasp__pb2.GetModelInfoRequest.SerializeToString,
             e3grasp_dot_v1_dot_grasp__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RegisterSharedMemory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/e3grasp.v1.GraspDetection/RegisterSharedMemory',
+            e3grasp_dot_v1_dot_grasp__pb2.RegisterSharedMemoryRequest.SerializeToString,
+            e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def UnregisterSharedMemory(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/e3grasp.v1.GraspDetection/UnregisterSharedMemory',
+            e3grasp_dot_v1_dot_grasp__pb2.UnregisterSharedMemoryRequest.SerializeToString,
+            e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetSharedMemoryStatus(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/e3grasp.v1.GraspDetection/GetSharedMemoryStatus',
+            e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatusRequest.SerializeToString,
+            e3grasp_dot_v1_dot_grasp__pb2.SharedMemoryStatus.FromString,
             options,
             channel_credentials,
             insecure,
