@@ -223,10 +223,10 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
 
     from benchmarks.reference_postprocess import grasp_collisions_loop, grasp_nms_loop
     from model import postprocess as pp
-    from model import proposals
+    from model import region_feature_propagation as rfp
     from model.gripper import grasp_collisions
     from model.preprocess import collate, prepare_frame
-    from model.region_sampling import _farthest_point_sample_loop, farthest_point_sample
+    from model.region_feature_propagation import _farthest_point_sample_loop, farthest_point_sample
     from model.types import DetectOptions
 
     torch.set_num_threads(args.threads)
@@ -251,10 +251,10 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
     variants = {
         "post_loop": (post, [(pp, "grasp_collisions", grasp_collisions_loop), (pp, "grasp_nms", grasp_nms_loop)]),
         "post_batched": (post, [(pp, "grasp_collisions", grasp_collisions), (pp, "grasp_nms", pp.grasp_nms)]),
-        "propose_loop": (propose, [(proposals, "farthest_point_sample", _farthest_point_sample_loop)]),
-        "propose_batched": (propose, [(proposals, "farthest_point_sample", farthest_point_sample)]),
+        "propose_loop": (propose, [(rfp, "farthest_point_sample", _farthest_point_sample_loop)]),
+        "propose_batched": (propose, [(rfp, "farthest_point_sample", farthest_point_sample)]),
     }
-    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (proposals, "farthest_point_sample")]
+    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (rfp, "farthest_point_sample")]
     saved = {(m.__name__, name): getattr(m, name) for m, name in originals}
     times: dict[str, list[float]] = {name: [] for name in variants}
     try:
@@ -267,7 +267,7 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
                 times[name].append((time.perf_counter() - t0) * 1000)
     finally:
         for (module_name, attr), value in saved.items():
-            setattr(pp if module_name == pp.__name__ else proposals, attr, value)
+            setattr(pp if module_name == pp.__name__ else rfp, attr, value)
     p50 = {name: round(float(np.median(v[args.warmup :])), 3) for name, v in times.items()}
     return {
         "benchmark": "model-ab",

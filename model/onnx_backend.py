@@ -74,8 +74,8 @@ def _check_metadata(session: Any, path: Path, net: E3GNet) -> None:
         raise OnnxBackendError(f"{path} was exported for another config (differs in: {', '.join(diff)})")
 
 
-class _OrtRegionalHead:
-    """Callable with the torch ``RegionalHead`` interface: (N, C, s, s) → rotation, refine."""
+class _OrtRotationHeatmapHead:
+    """Callable with the torch ``RotationHeatmapHead`` interface: (N, C, s, s) → rotation, refine."""
 
     def __init__(self, session: Any) -> None:
         self.session = session
@@ -117,7 +117,7 @@ class OnnxE3GNet(nn.Module):
         if regional_path is not None:
             session = _session(Path(regional_path), threads)
             _check_metadata(session, Path(regional_path), net)
-            head = _OrtRegionalHead(session)
+            head = _OrtRotationHeatmapHead(session)
         self.regional_head = head  # assigned once: nn.Module refuses to replace a child module by a callable
 
     # E3GNet's composition, reused as is: it only touches the attributes defined on this class.

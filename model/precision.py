@@ -1,8 +1,9 @@
 """Reduced precision for E3GNet's dense pass: ``fp32`` (default), ``bf16`` and ``int8``.
 
-- ``bf16``: the encoder, FPN and global heads hold bfloat16 weights and run in bfloat16 (oneDNN; AMX on
-  CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32, so
-  proposals, Region Feature Propagation, the regional head and decoding stay float32.
+- ``bf16``: the encoder, FPN and location heatmap head hold bfloat16 weights and run in bfloat16 (oneDNN;
+  AMX on CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32,
+  so Region Feature Propagation (centre proposal, region sampling), the rotation heatmap head and
+  decoding stay float32.
 - ``int8``: the dense graph is exported to ONNX (``model/onnx_export.py``), statically quantised by
   onnxruntime (QDQ, per-channel int8 weights, uint8 activations, percentile calibration, the first 12
   convolutions left float) on synthetic frames, and run by onnxruntime in place of the torch dense pass
@@ -209,8 +210,8 @@ def _use_int8(
             model = OnnxE3GNet(net, path, None, threads=threads)
         except OnnxBackendError as err:
             raise PrecisionError(f"int8: the quantised graph does not load: {err}") from err
-    # onnxruntime's worker threads spin after each run by default; on a 2-core host that spinning starves
-    # the torch ops (proposals, regional head) that follow the dense pass, so this session does not spin.
+    # onnxruntime's worker threads spin after each run by default; on a 2-core host that spinning starves the
+    # torch ops (region centre proposal, rotation heatmap head) after the dense pass, so this session does not spin.
     model.dense_session = _non_spinning_session(path, threads or torch_threads())
     detector.model = model
     detector.card = {**detector.card, "int8_graph": str(path)}

@@ -1,4 +1,4 @@
-"""The batched region stage (model/proposals.py, farthest point sampling, decode) equals the loops it replaced."""
+"""Region Feature Propagation (centre proposal, farthest point sampling) and decode equal the loops they replaced."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from model.config import E3GNetConfig
 from model.decode import anchor_grid, decode_grasps
 from model.e3gnet import E3GNet
 from model.geometry import angles_to_rotation
-from model.region_sampling import _farthest_point_sample_loop, farthest_point_sample
+from model.region_feature_propagation import _farthest_point_sample_loop, farthest_point_sample
 
 
 def _decode_per_frame(outputs: dict[str, torch.Tensor], intrinsics: torch.Tensor, config: E3GNetConfig) -> list[Grasps]:

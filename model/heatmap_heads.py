@@ -1,4 +1,11 @@
-"""E3GNet heads: the dense global heads on P3 and the regional rotation-heatmap head."""
+"""E3GNet's hierarchical heatmaps: the dense location heatmap head on P3 and the regional rotation heatmap head.
+
+The paper's two heads. :class:`LocationHeatmapHead` says *where* to grasp (per cell of P3, with the cell's
+θ bins, width and depth offset); :class:`RotationHeatmapHead` says *how*, scoring the (γ, β) rotation anchors
+of each region that Region Feature Propagation (:mod:`model.region_feature_propagation`) sampled.
+In :class:`~model.e3gnet.E3GNet` they sit at the attributes ``global_heads`` and ``regional_head``: those
+names form the state-dict keys of every weights file and checkpoint, so they stay.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +14,11 @@ from torch import nn
 
 from model.config import HeadConfig, RegionConfig
 
+__all__ = ["LocationHeatmapHead", "RotationHeatmapHead"]
 
-class GlobalHeads(nn.Module):
-    """Dense per-cell predictions at ``head_stride``.
+
+class LocationHeatmapHead(nn.Module):
+    """The location heatmap and the other dense per-cell predictions at ``head_stride``.
 
     Output channels (in this order): 1 location-heatmap logit, T θ-bin logits, T θ offsets (fraction of a
     bin, in [−0.5, 0.5] after tanh/2), 1 width (fraction of the gripper stroke after sigmoid), 1 depth
@@ -25,6 +34,7 @@ class GlobalHeads(nn.Module):
         )
         self.out = nn.Conv2d(channels, 1 + 2 * t + 2, 1)
         # Focal-loss prior (RetinaNet): start the heatmap at p ≈ 0.01 so early training is stable.
+        assert self.out.bias is not None
         with torch.no_grad():
             self.out.bias[0].fill_(-4.6)
 
@@ -41,8 +51,8 @@ class GlobalHeads(nn.Module):
         }
 
 
-class RegionalHead(nn.Module):
-    """Two FC layers from flattened region features to the (γ, β) anchor heatmap + refinements.
+class RotationHeatmapHead(nn.Module):
+    """The regional head: two FC layers from flattened region features to the (γ, β) rotation heatmap + refinements.
 
     Input: (N, C, s, s) region features. Output: ``rotation`` (N, A) anchor logits and ``refine``
     (N, A, 5) raw per-anchor refinements: width, dθ, and the centre offset (dx, dy, dz) in the camera frame.
@@ -58,6 +68,7 @@ class RegionalHead(nn.Module):
             self.fc2.bias[: self.num_anchors].fill_(-4.6)
 
     def forward(self, regions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """(N, C, s, s) → ``rotation`` (N, A) logits and ``refine`` (N, A, 5) raw refinements."""
         y = self.fc2(self.fc1(regions.flatten(1)))
         a = self.num_anchors
         return {"rotation": y[:, :a], "refine": y[:, a:].reshape(-1, a, 5)}
