@@ -68,6 +68,9 @@ class ServiceSettings(BaseSettings):
     shutdown_delay_s: float = Field(
         0.0, ge=0, le=600, description="SIGTERM: report not-ready but keep serving this long before draining"
     )
+    shared_memory: bool = Field(
+        False, description="accept same-host shared-memory frames (/dev/shm regions of this server's user)"
+    )
     warmup: bool = Field(True, description="run a warm-up pass at each batch size before ready")
     debug_batch_delay_ms: float = Field(
         0.0, ge=0, le=60_000, description="sleep before each batch (drills/tests only; keep 0)"

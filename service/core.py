@@ -23,6 +23,7 @@ from service.config import ServiceSettings
 from service.errors import InvalidInput, NotReady
 from service.frames import DecodedFrame, RawFrame, decode_frame
 from service.metrics import ServiceMetrics
+from service.shared_memory import SharedMemoryRegistry, resolve_frame
 
 log = logging.getLogger("e3grasp.service")
 
@@ -88,6 +89,7 @@ class GraspService:
             debug_delay_ms=settings.debug_batch_delay_ms,
             observer=self.metrics,
         )
+        self.shared_memory = SharedMemoryRegistry(settings.shared_memory)
         self.warm = False
         self.draining = False
         self.metrics.model.labels(detector.model_id).set(1)
@@ -115,6 +117,7 @@ class GraspService:
                 "max_request_bytes": self.settings.max_request_bytes,
                 "max_image_pixels": self.settings.max_image_pixels,
                 "request_timeout_ms": self.settings.request_timeout_ms,
+                "shared_memory": self.settings.shared_memory,
                 "conventions": "camera frame OpenCV (x right, y down, z forward), metres; gripper x = approach, "
                 "y = closing; quaternions (x, y, z, w)",
             }
@@ -142,6 +145,7 @@ class GraspService:
         """Finish queued work and stop the worker."""
         self.begin_drain()
         await self.batcher.close()
+        self.shared_memory.close()
 
     # ----------------------------------------------------------------- the request path
     async def detect(self, raw: RawFrame, timeout_s: float | None = None) -> DetectOutcome:
@@ -193,6 +197,8 @@ class GraspService:
     async def _decode_and_validate(self, raw: RawFrame) -> tuple[DecodedFrame, CheckedFrame]:
         """Decode (off the event loop when PNG/JPEG) and validate once; model errors become ``InvalidInput``."""
         try:
+            if raw.rgb_shm is not None or raw.depth_shm is not None:
+                resolve_frame(raw, self.shared_memory)
             if raw.needs_codec:
                 decoded = await asyncio.to_thread(decode_frame, raw, max_pixels=self.settings.max_image_pixels)
             else:

@@ -18,6 +18,7 @@ from e3grasp_client.wire import Buffer
 from model.types import CameraIntrinsics, DetectOptions, FrameRequest, InputError
 from service.codecs import decode_depth, decode_mask, decode_rgb, sniff
 from service.errors import InvalidInput
+from service.shared_memory import SharedMemoryRef
 
 MASK_FIELDS = ("workspace_mask", "object_mask")
 MAX_ID_CHARS = 256
@@ -38,6 +39,8 @@ class RawFrame:
         masks: optional ``workspace_mask`` / ``object_mask`` payloads with their encodings.
         request_id, frame_id, stamp: echoed in the response.
         timeout_s: the request's own deadline, if it gave one.
+        rgb_shm, depth_shm: same-host shared-memory references instead of ``rgb`` / ``depth`` bytes
+            (``service.shared_memory.resolve_frame`` swaps in views of the region before decoding).
     """
 
     rgb: Buffer
@@ -55,6 +58,8 @@ class RawFrame:
     frame_id: str = ""
     stamp: float = 0.0
     timeout_s: float | None = None
+    rgb_shm: SharedMemoryRef | None = None
+    depth_shm: SharedMemoryRef | None = None
 
     @property
     def needs_codec(self) -> bool:

@@ -13,6 +13,7 @@ from service.config import ServiceSettings
 from service.core import DetectOutcome
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.frames import RawFrame
+from service.shared_memory import RegionStatus, SharedMemoryRef
 
 ENCODINGS: dict[int, str] = {
     pb.ENCODING_UNSPECIFIED: "auto",
@@ -94,6 +95,23 @@ def frame_from_proto(request: DetectPayload) -> RawFrame:
         request_id=req.request_id,
         frame_id=req.frame_id,
         stamp=req.stamp,
+        rgb_shm=_shm_ref(req, "rgb_shm"),
+        depth_shm=_shm_ref(req, "depth_shm"),
+    )
+
+
+def _shm_ref(req: pb.DetectRequest, name: str) -> SharedMemoryRef | None:
+    if not req.HasField(name):
+        return None
+    ref = getattr(req, name)
+    return SharedMemoryRef(ref.region, ref.offset, ref.byte_size)
+
+
+def shared_memory_status_to_proto(enabled: bool, regions: list[RegionStatus]) -> pb.SharedMemoryStatus:
+    """The SharedMemoryStatus reply of the three shared-memory RPCs."""
+    return pb.SharedMemoryStatus(
+        enabled=enabled,
+        regions=[pb.SharedMemoryRegion(name=r.name, byte_size=r.byte_size, requests=r.requests) for r in regions],
     )
 
 

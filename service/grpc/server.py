@@ -84,6 +84,18 @@ def add_servicer(servicer: GraspDetectionServicer, server: grpc.aio.Server) -> N
             request_deserializer=pb.GetModelInfoRequest.FromString,
             response_serializer=pb.ModelInfo.SerializeToString,
         ),
+        **{
+            rpc: grpc.unary_unary_rpc_method_handler(
+                getattr(servicer, rpc),
+                request_deserializer=request_type.FromString,
+                response_serializer=pb.SharedMemoryStatus.SerializeToString,
+            )
+            for rpc, request_type in (
+                ("RegisterSharedMemory", pb.RegisterSharedMemoryRequest),
+                ("UnregisterSharedMemory", pb.UnregisterSharedMemoryRequest),
+                ("GetSharedMemoryStatus", pb.SharedMemoryStatusRequest),
+            )
+        },
     }
     server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),))
     server.add_registered_method_handlers(SERVICE_NAME, handlers)

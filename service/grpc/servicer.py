@@ -4,14 +4,22 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 
 import grpc
 from e3grasp_client.wire import DetectPayload, pb, pb_grpc
 
 from service.core import GraspService
 from service.errors import ServiceError
-from service.grpc.convert import error_to_proto, frame_from_proto, model_info_to_proto, outcome_to_proto, status_for
+from service.grpc.convert import (
+    error_to_proto,
+    frame_from_proto,
+    model_info_to_proto,
+    outcome_to_proto,
+    shared_memory_status_to_proto,
+    status_for,
+)
+from service.shared_memory import RegionStatus
 from service.tracking import StreamTracking, TrackerRegistry
 
 UNARY_TRACK_WARNING = "options.track ignored: tracking is a DetectStream feature (a unary call is one frame)"
@@ -115,3 +123,37 @@ class GraspDetectionServicer(pb_grpc.GraspDetectionServicer):
         reply = model_info_to_proto(self.service.info(), self.service.model_id, self.service.settings)
         self._observe("GetModelInfo", grpc.StatusCode.OK, started)
         return reply
+
+    # ----------------------------------------------------------------- same-host shared memory
+    async def RegisterSharedMemory(
+        self, request: pb.RegisterSharedMemoryRequest, context: grpc.aio.ServicerContext
+    ) -> pb.SharedMemoryStatus:
+        registry = self.service.shared_memory
+        return await self._shared_memory(
+            "RegisterSharedMemory", context, lambda: [registry.register(request.name, request.byte_size)]
+        )
+
+    async def UnregisterSharedMemory(
+        self, request: pb.UnregisterSharedMemoryRequest, context: grpc.aio.ServicerContext
+    ) -> pb.SharedMemoryStatus:
+        registry = self.service.shared_memory
+        return await self._shared_memory("UnregisterSharedMemory", context, lambda: [registry.unregister(request.name)])
+
+    async def GetSharedMemoryStatus(
+        self, request: pb.SharedMemoryStatusRequest, context: grpc.aio.ServicerContext
+    ) -> pb.SharedMemoryStatus:
+        registry = self.service.shared_memory
+        return await self._shared_memory("GetSharedMemoryStatus", context, lambda: registry.status(request.name))
+
+    async def _shared_memory(
+        self, rpc: str, context: grpc.aio.ServicerContext, call: Callable[[], list[RegionStatus]]
+    ) -> pb.SharedMemoryStatus:
+        started = time.perf_counter()
+        try:
+            regions = call()
+        except ServiceError as exc:
+            code, details, trailers = status_for(exc)
+            self._observe(rpc, code, started)
+            await context.abort(code, details, trailers)
+        self._observe(rpc, grpc.StatusCode.OK, started)
+        return shared_memory_status_to_proto(self.service.shared_memory.enabled, regions)

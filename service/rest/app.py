@@ -19,7 +19,7 @@ from e3grasp import __version__
 from service.core import GraspService
 from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
 from service.rest.disconnect import CancelOnDisconnectMiddleware
-from service.rest.routes import demo, detect, health, info, metrics, overlay
+from service.rest.routes import demo, detect, health, info, metrics, overlay, shared_memory
 from service.security import install_api_key
 
 log = logging.getLogger("e3grasp.rest")
@@ -99,6 +99,7 @@ def create_app(service: GraspService) -> FastAPI:
     app.include_router(detect.router)
     app.include_router(overlay.router)
     app.include_router(demo.router)
+    app.include_router(shared_memory.router)
 
     @app.exception_handler(ServiceError)
     async def _service_error(_: Request, exc: ServiceError) -> JSONResponse:

@@ -25,7 +25,8 @@ from pydantic import BaseModel, ValidationError
 from service.errors import InvalidInput, PayloadTooLarge
 from service.frames import MASK_FIELDS, RawFrame
 from service.rest.multipart import parse_multipart
-from service.rest.schemas import FrameJSON, FrameMeta
+from service.rest.schemas import FrameJSON, FrameMeta, SharedMemoryRefIn
+from service.shared_memory import SharedMemoryRef
 
 HEADER_LENGTH = "x-header-length"
 TIMEOUT_HEADER = "x-request-timeout-ms"
@@ -170,7 +171,14 @@ def _b64(field: str, text: str | None) -> bytes:
 def _json(body: bytes) -> RawFrame:
     frame = _parse_model(FrameJSON, body, "body")
     masks = {name: _b64(name, getattr(frame, name)) for name in MASK_FIELDS}
-    return _frame(frame, _b64("rgb", frame.rgb), _b64("depth", frame.depth), masks)
+    raw = _frame(frame, _b64("rgb", frame.rgb), _b64("depth", frame.depth), masks)
+    raw.rgb_shm = _shm_ref(frame.rgb_shm)
+    raw.depth_shm = _shm_ref(frame.depth_shm)
+    return raw
+
+
+def _shm_ref(ref: SharedMemoryRefIn | None) -> SharedMemoryRef | None:
+    return None if ref is None else SharedMemoryRef(ref.region, ref.offset, ref.byte_size)
 
 
 async def parse_detect_request(request: Request, limit: int) -> RawFrame:

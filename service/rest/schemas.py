@@ -79,13 +79,47 @@ class FrameMeta(BaseModel):
     object_mask_bytes: int = Field(0, ge=0, description="length of the object mask (as rgb_bytes)")
 
 
-class FrameJSON(FrameMeta):
-    """The JSON path: meta fields plus base64 payloads (simple, ~10x slower than raw; for small tests)."""
+class SharedMemoryRefIn(BaseModel):
+    """RAW pixels inside a registered same-host shared-memory region (``serve --shared-memory``)."""
 
-    rgb: str = Field(..., description="base64 of raw RGB bytes, PNG or JPEG")
-    depth: str = Field(..., description="base64 of raw depth bytes or a 16-bit PNG")
+    model_config = ConfigDict(extra="forbid")
+
+    region: str = Field(..., description="the region's registered name")
+    offset: int = Field(0, ge=0, description="bytes from the start of the region")
+    byte_size: int = Field(..., ge=1, description="H*W*3 for rgb; H*W*2 (uint16) or H*W*4 (float32) for depth")
+
+
+class FrameJSON(FrameMeta):
+    """The JSON path: meta fields plus base64 payloads (simple, ~10x slower than raw; for small tests), or
+    shared-memory references instead of the pixels (same host: the fastest path)."""
+
+    rgb: str = Field("", description="base64 of raw RGB bytes, PNG or JPEG (or give rgb_shm)")
+    depth: str = Field("", description="base64 of raw depth bytes or a 16-bit PNG (or give depth_shm)")
     workspace_mask: str | None = Field(None, description="base64 mask (PNG or raw uint8)")
     object_mask: str | None = Field(None, description="base64 mask (PNG or raw uint8)")
+    rgb_shm: SharedMemoryRefIn | None = Field(None, description="the RGB in shared memory (height, width required)")
+    depth_shm: SharedMemoryRefIn | None = Field(None, description="the depth in shared memory (as rgb_shm)")
+
+
+class SharedMemoryRegisterIn(BaseModel):
+    """``POST /v1/shared-memory/{name}/register``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    byte_size: int = Field(..., ge=1, description="bytes to map from the start of the region (at most its size)")
+
+
+class SharedMemoryRegionOut(BaseModel):
+    name: str
+    byte_size: int = Field(description="bytes mapped")
+    requests: int = Field(description="detect requests that read from it")
+
+
+class SharedMemoryStatusOut(BaseModel):
+    """The registered same-host shared-memory regions (``enabled`` false: started without --shared-memory)."""
+
+    enabled: bool
+    regions: list[SharedMemoryRegionOut]
 
 
 class GraspOut(BaseModel):

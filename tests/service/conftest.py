@@ -112,7 +112,7 @@ def _servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Ser
     servers = {
         "main": launch(
             logs / "main.log", "--max-batch-size", "4", "--max-delay-ms", "150", "--max-queue", "64",
-            "--max-request-bytes", str(MAX_REQUEST_BYTES),
+            "--max-request-bytes", str(MAX_REQUEST_BYTES), "--shared-memory",
         ),
         "slow": launch(
             logs / "slow.log", "--max-batch-size", "1", "--max-delay-ms", "0", "--max-queue", "2",
@@ -128,7 +128,7 @@ def _servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Ser
 
 @pytest.fixture(scope="session")
 def server(_servers: dict[str, Served]) -> Served:
-    """Batching server: max batch 4, 150 ms delay, 8 MB request cap."""
+    """Batching server: max batch 4, 150 ms delay, 8 MB request cap, shared memory on."""
     return _servers["main"].wait_ready()
 
 
