@@ -40,7 +40,8 @@ def servers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, obje
     logs = tmp_path_factory.mktemp("deploy-serve")
     started = {
         "load": soak.launch_server(
-            logs / "load.log", "--max-batch-size", "8", "--max-delay-ms", "5", "--max-queue-size", "64"
+            logs / "load.log", "--max-batch-size", "8", "--max-delay-ms", "5", "--max-queue-size", "64",
+            "--shared-memory",
         ),
         "hold": soak.launch_server(
             logs / "hold.log", "--max-batch-size", "1", "--max-delay-ms", "0", "--max-queue-size", "4",

@@ -7,21 +7,24 @@ itself (documented statuses and content types, schema-valid data accepted) is ch
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
 from collections import Counter
 from collections.abc import Iterator
+from multiprocessing import shared_memory
 from pathlib import Path
 
 import grpc
+import httpx
 import pytest
 import schemathesis
 from e3grasp_client._grpc import build_request
 from e3grasp_client._proto import grasp_pb2 as pb
 from e3grasp_client._proto import grasp_pb2_grpc as pb_grpc
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
@@ -30,16 +33,19 @@ from tests.deploy.conftest import soak
 
 REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "tests" / "artifacts"
+# E3GRASP_FUZZ_SCALE multiplies the generated cases (the long run in the closing notes uses 8).
+SCALE = max(1, int(os.environ.get("E3GRASP_FUZZ_SCALE", "1")))
 CONTRACT_EXAMPLES = 25  # per operation and phase: about 1,500 cases, ~10 s on the loaded 2-core box
-REST_EXAMPLES = 20  # per operation
-GRPC_EXAMPLES = 60
+REST_EXAMPLES = 20 * SCALE  # per operation
+GRPC_EXAMPLES = 60 * SCALE
+SHM_EXAMPLES = 60 * SCALE
 ALLOWED_5XX = {503, 504}  # overloaded / not ready, deadline: documented answers, not crashes
 CRASH_CODES = {grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN}
 FUZZ_SETTINGS = settings(
     deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck), print_blob=False
 )
 
-COUNTS: dict[str, Counter] = {"rest": Counter(), "grpc": Counter()}
+COUNTS: dict[str, Counter] = {"rest": Counter(), "grpc": Counter(), "shared_memory": Counter()}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -205,3 +211,70 @@ def test_grpc_stream_survives_arbitrary_messages(stub, load_server) -> None:  # 
 
     check()
     assert soak.GraspGrpcClient(load_server.target).is_ready()
+
+
+# ------------------------------------------------------------------ shared-memory references, both transports
+@pytest.fixture(scope="module")
+def shm_region(load_server) -> Iterator[tuple[str, int]]:  # noqa: ANN001
+    """A registered region holding the load frame's RGB then depth: (name, size)."""
+    rgb, depth, _ = soak.load_frame()
+    memory = shared_memory.SharedMemory(create=True, size=rgb.nbytes + depth.nbytes)
+    memory.buf[: rgb.nbytes] = rgb.tobytes()
+    memory.buf[rgb.nbytes : memory.size] = depth.tobytes()
+    name = memory.name.lstrip("/")
+    registered = httpx.post(f"{load_server.url}/v1/shared-memory/{name}/register", json={"byte_size": memory.size})
+    assert registered.status_code == 200, registered.text
+    yield name, memory.size
+    memory.close()
+    memory.unlink()
+
+
+@st.composite
+def shm_refs(draw: st.DrawFn, name: str, size: int) -> dict[str, object]:
+    """Mostly plausible references into the region, often off by a little or by a lot."""
+    region = draw(st.sampled_from([name, name, name, "e3grasp_unknown", "", "a/../b", "x" * 300, name + "\x00"]))
+    offset = draw(st.one_of(st.integers(0, size + 8), st.sampled_from([0, 46080, size, 2**63, 2**64 - 1])))
+    byte_size = draw(st.one_of(st.sampled_from([46080, 30720, 61440, 1, 0]), st.integers(0, 2**64 - 1)))
+    return {"region": region, "offset": offset, "byte_size": byte_size}
+
+
+def test_shared_memory_references_never_crash(shm_region, load_server, stub) -> None:  # noqa: ANN001
+    """Generated references (bounds, sizes, names, dtypes, image sizes) over REST and gRPC: 4xx, never 5xx."""
+    name, size = shm_region
+    rgb_image, depth_image, k = soak.load_frame()
+    valid_rgb = {"region": name, "offset": 0, "byte_size": rgb_image.nbytes}
+    valid_depth = {"region": name, "offset": rgb_image.nbytes, "byte_size": depth_image.nbytes}
+
+    @settings(FUZZ_SETTINGS, max_examples=SHM_EXAMPLES)
+    @given(
+        rgb=shm_refs(name, size), depth=shm_refs(name, size), transport=st.sampled_from(["rest", "grpc"]),
+        height=st.sampled_from([96, 96, 0, 1, 95, 2**16]), width=st.sampled_from([160, 160, 0, 161]),
+        dtype=st.sampled_from(["uint16", "float32", "int8"]),
+    )  # fmt: skip
+    @example(rgb=valid_rgb, depth=valid_depth, transport="rest", height=96, width=160, dtype="uint16")
+    @example(rgb=valid_rgb, depth=valid_depth, transport="grpc", height=96, width=160, dtype="uint16")
+    def check(rgb: dict, depth: dict, transport: str, height: int, width: int, dtype: str) -> None:
+        COUNTS["shared_memory"]["cases"] += 1
+        if transport == "rest":
+            body = {"intrinsics": k, "height": height or None, "width": width or None, "depth_dtype": dtype,
+                    "rgb_shm": rgb, "depth_shm": depth}  # fmt: skip
+            response = httpx.post(f"{load_server.url}/v1/grasps", json=body, timeout=30)
+            COUNTS["shared_memory"][f"rest {response.status_code}"] += 1
+            assert response.status_code < 500 or response.status_code in ALLOWED_5XX, response.text[:300]
+            return
+        dtypes = {"uint16": pb.DEPTH_DTYPE_UINT16, "float32": pb.DEPTH_DTYPE_FLOAT32, "int8": 7}
+        request = pb.DetectRequest(
+            height=height, width=width, intrinsics=pb.CameraIntrinsics(**k), depth_dtype=dtypes[dtype],
+            rgb_shm=pb.SharedMemoryRef(**rgb), depth_shm=pb.SharedMemoryRef(**depth),
+        )  # fmt: skip
+        try:
+            stub.Detect(request, timeout=30)
+            code = grpc.StatusCode.OK
+        except grpc.RpcError as err:
+            code = err.code()
+            assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
+        COUNTS["shared_memory"][f"grpc {code.name}"] += 1
+
+    check()
+    assert COUNTS["shared_memory"]["rest 200"] + COUNTS["shared_memory"]["grpc OK"] > 0, "no valid reference tried"
+    assert soak.GraspClient(load_server.url).is_ready()
