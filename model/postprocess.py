@@ -13,7 +13,7 @@ import numpy as np
 from e3grasp_client.grasps import Grasps
 
 from model.antipodal import combine_scores, contact_scores
-from model.geometry import depth_to_points, project_points
+from model.geometry import project_points
 from model.gripper import GripperGeometry, grasp_collisions
 from model.types import CameraIntrinsics, DetectOptions, InputError
 from model.workspace import MIN_AUTO_GRASPS, auto_workspace, base_up_in_camera, box_keep
@@ -72,14 +72,29 @@ def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
 
 
 def observed_cloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 1) -> np.ndarray:
-    """(P, 3) valid points of a metric depth image, taking every ``stride``-th pixel in u and v."""
+    """(P, 3) valid points of a metric depth image, taking every ``stride``-th pixel in u and v.
+
+    Row-major pixel order, float64, the same values as :func:`model.geometry.depth_to_points` masked by
+    ``depth > 0``: x = ((u − cx) / fx) · z is that function's left-to-right ``(u − cx) / fx * z``, with the
+    per-column factor computed once. Returned as the transpose of a (3, P) array, so
+    :func:`model.gripper.grasp_collisions` reads its coordinate rows without a copy (about 3x cheaper
+    than back-projecting every pixel and masking the (H, W, 3) map).
+    """
     k = intrinsics
     if stride > 1:
         depth_m = depth_m[::stride, ::stride]
         # Pixel (i, j) of the subsampled image is pixel (stride·i, stride·j) of the original.
         k = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride)
-    points = depth_to_points(depth_m, k.fx, k.fy, k.cx, k.cy)
-    return points[depth_m > 0]
+    h, w = depth_m.shape
+    valid = depth_m > 0
+    z = depth_m.astype(np.float64)
+    ray_u = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
+    ray_v = (np.arange(h, dtype=np.float64) - k.cy) / k.fy
+    columns = np.empty((3, int(np.count_nonzero(valid))))
+    columns[0] = (ray_u[None, :] * z)[valid]
+    columns[1] = (ray_v[:, None] * z)[valid]
+    columns[2] = z[valid]
+    return columns.T
 
 
 def _pixel_mask_keep(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from model.geometry import angles_to_rotation
-from model.postprocess import grasp_nms, postprocess
+from model.geometry import angles_to_rotation, depth_to_points
+from model.postprocess import grasp_nms, observed_cloud, postprocess
 from model.types import CameraIntrinsics, DetectOptions, Grasps
 
 
@@ -76,3 +77,16 @@ def test_width_range_min_score_roi_and_top_k() -> None:
     roi = plain.with_updates(max_width=0.3, roi=(88, 0, 160, 120))  # x = 0.05 m projects to u = 94.5
     assert postprocess(g, depth, k, k, roi).scores.tolist() == [0.8]
     assert len(postprocess(g, depth, k, k, plain.with_updates(max_grasps=2, max_width=0.3))) == 2
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_observed_cloud_equals_the_masked_point_map(stride: int) -> None:
+    rng = np.random.default_rng(stride)
+    for _ in range(10):
+        h, w = (int(v) for v in rng.integers(16, 300, 2))
+        depth = (rng.uniform(0.2, 2.0, (h, w)) * (rng.random((h, w)) > 0.3)).astype(np.float32)
+        k = CameraIntrinsics(*rng.uniform(100, 900, 2), *rng.uniform(-50, 400, 2))
+        d = depth[::stride, ::stride]
+        ks = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride)
+        expected = depth_to_points(d, ks.fx, ks.fy, ks.cx, ks.cy)[d > 0]
+        assert np.array_equal(observed_cloud(depth, k, stride), expected)  # bit-identical, same order
