@@ -171,11 +171,32 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     )
 
 
+def valid_depth_median(depth_m: torch.Tensor) -> torch.Tensor:
+    """(B, ...) metres → (B,) median of each frame's valid (> 0) depths, 0 for a frame without any.
+
+    The lower median, as ``torch.median``: the ((n − 1) // 2)-th smallest value. On the CPU it is picked
+    by ``np.partition`` on a zero-copy view (the same element, about 4x cheaper than torch's boolean
+    indexing and sort at 320×180); elsewhere by ``torch.median``.
+    """
+    medians = []
+    for f in depth_m.flatten(1):
+        if f.device.type == "cpu" and not f.requires_grad:
+            values = f.numpy()
+            positive = values[values > 0]
+            if len(positive) == 0:
+                medians.append(f.new_tensor(0.0))
+            else:
+                middle = (len(positive) - 1) // 2
+                medians.append(f.new_tensor(np.partition(positive, middle)[middle]))
+        else:
+            medians.append(f[f > 0].median() if bool((f > 0).any()) else f.new_tensor(0.0))
+    return torch.stack(medians)
+
+
 def normalise_depth(depth_m: torch.Tensor, config: InputConfig) -> torch.Tensor:
     """(B, 1, H, W) metres → robustly centred depth channel, 0 where invalid."""
     valid = depth_m > 0
-    flat = depth_m.flatten(1)
-    med = torch.stack([f[f > 0].median() if bool((f > 0).any()) else f.new_tensor(0.0) for f in flat]).view(-1, 1, 1, 1)
+    med = valid_depth_median(depth_m).view(-1, 1, 1, 1)
     out = ((depth_m - med) / config.depth_norm_scale).clamp(-config.depth_clip, config.depth_clip)
     return torch.where(valid, out, torch.zeros_like(out))
 
