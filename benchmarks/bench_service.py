@@ -23,6 +23,8 @@ read the numbers as ratios.
 
 Targets (issue 5): REST raw and multipart overhead <= 5 ms p50, gRPC <= 3 ms p50, batching never
 lowers throughput. Prints one JSON object.
+
+``--link 100,1000`` measures compressed frames over rate-limited links instead (``benchmarks.bench_link``).
 """
 
 from __future__ import annotations
@@ -358,7 +360,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-batch-size", type=int, default=4, help="batching-on server")
     p.add_argument("--max-delay-ms", type=float, default=5.0, help="batching-on server")
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
+    p.add_argument(
+        "--link",
+        default=None,
+        help="link rates in Mbit/s, e.g. 100,1000: measure only compressed frames over rate-limited loopback "
+        "links (benchmarks/bench_link.py) instead of the transport paths",
+    )
+    p.add_argument("--link-runs", type=int, default=10, help="timed requests per link cell")
+    p.add_argument("--link-warmup", type=int, default=2, help="untimed rounds before the link cells")
     args = p.parse_args(argv)
+    if args.link:
+        from benchmarks.bench_link import run_link  # imports this module: load it only when asked
+
+        print(json.dumps(run_link(args), indent=2))
+        return 0
     print(json.dumps(run(args), indent=2))
     return 0
 

@@ -1,6 +1,8 @@
 """Client-side frame checks and encoding: numpy arrays (or already-encoded PNG/JPEG bytes) → wire parts.
 
-Checks run before anything is sent, so a wrong shape or dtype fails fast with ``InvalidRequest``.
+Checks run before anything is sent, so a wrong shape or dtype fails fast with ``InvalidRequest``. Arrays
+go out raw by default; ``rgb_encoding`` / ``depth_encoding`` / ``jpeg_quality`` among ``detect``'s
+keyword arguments compress them first (:mod:`e3grasp_client.codecs`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import numpy as np
 
 from e3grasp_client._errors import InvalidRequest
 from e3grasp_client.camera import CameraIntrinsics, InputError
+from e3grasp_client.codecs import FrameEncoding, encode_depth_png, encode_jpeg, encode_rgb_png
 
 ImageLike = Any  # np.ndarray, or bytes holding a PNG / JPEG file
 OPTION_ALIASES = {"top_k": "max_grasps"}
@@ -31,7 +34,8 @@ class Frame:
         request_id: echoed in the result (the stream client numbers frames when empty).
         frame_id: camera frame name echoed in the grasps.
         stamp: capture time (s), echoed.
-        options: detection options (``max_grasps``/``top_k``, ``min_score``, ``extrinsics`` ...).
+        options: detection options (``max_grasps``/``top_k``, ``min_score``, ``extrinsics`` ...), and the
+            client-side encodings ``rgb_encoding``, ``jpeg_quality``, ``depth_encoding`` (as ``detect``).
     """
 
     rgb: ImageLike
@@ -55,7 +59,7 @@ class Part:
 
     data: bytes | memoryview
     encoding: str  # "raw", "png", "jpeg"
-    height: int | None = None
+    height: int | None = None  # known when the client encoded an array (None for bytes the caller encoded)
     width: int | None = None
     dtype: str | None = None  # depth only: "uint16" or "float32"
 
@@ -68,17 +72,31 @@ def _sniff(data: bytes) -> str:
     raise InvalidRequest("bytes payloads must be PNG or JPEG files; pass raw pixels as numpy arrays", "rgb")
 
 
-def encode_rgb(rgb: ImageLike) -> Part:
-    """RGB as raw bytes (arrays) or the given PNG/JPEG bytes."""
+RAW = FrameEncoding()
+
+
+def encode_rgb(rgb: ImageLike, encoding: FrameEncoding = RAW) -> Part:
+    """RGB arrays as raw bytes, PNG or JPEG (``encoding.rgb``), or the given PNG/JPEG bytes as they are."""
     if isinstance(rgb, (bytes, bytearray, memoryview)):
         data = bytes(rgb)
-        return Part(data, _sniff(data))
+        kind = _sniff(data)
+        if encoding.rgb not in ("raw", kind):
+            raise InvalidRequest(
+                f"rgb_encoding: the rgb bytes are already {kind.upper()}; the client does not re-encode files",
+                "rgb_encoding",
+            )
+        return Part(data, kind)
     a = np.asarray(rgb)
     if a.ndim != 3 or a.shape[2] != 3:
         raise InvalidRequest(f"rgb must have shape (H, W, 3), got {a.shape}", "rgb")
     if a.dtype != np.uint8:
         raise InvalidRequest(f"rgb must be uint8, got {a.dtype}", "rgb")
-    return Part(_byte_view(a), "raw", a.shape[0], a.shape[1])
+    h, w = a.shape[:2]
+    if encoding.rgb == "png":
+        return Part(encode_rgb_png(a), "png", h, w)
+    if encoding.rgb == "jpeg":
+        return Part(encode_jpeg(a, encoding.jpeg_quality), "jpeg", h, w)
+    return Part(_byte_view(a), "raw", h, w)
 
 
 def _byte_view(a: np.ndarray) -> memoryview:
@@ -86,8 +104,9 @@ def _byte_view(a: np.ndarray) -> memoryview:
     return np.ascontiguousarray(a).data.cast("B")
 
 
-def encode_depth(depth: ImageLike) -> Part:
-    """Depth as raw little-endian uint16/float32 (arrays) or the given 16-bit PNG bytes."""
+def encode_depth(depth: ImageLike, encoding: FrameEncoding = RAW) -> Part:
+    """Depth arrays as raw little-endian uint16/float32 or a 16-bit PNG (``encoding.depth``, uint16 only),
+    or the given 16-bit PNG bytes as they are."""
     if isinstance(depth, (bytes, bytearray, memoryview)):
         data = bytes(depth)
         kind = _sniff(data)
@@ -99,6 +118,8 @@ def encode_depth(depth: ImageLike) -> Part:
         a = a[:, :, 0]
     if a.ndim != 2:
         raise InvalidRequest(f"depth must have shape (H, W), got {a.shape}", "depth")
+    if encoding.depth == "png" and a.dtype in (np.uint16, np.float32, np.float64):
+        return Part(encode_depth_png(a), "png", a.shape[0], a.shape[1])  # refuses float: PNG holds integers
     if a.dtype == np.uint16:
         return Part(_byte_view(a.astype("<u2", copy=False)), "raw", a.shape[0], a.shape[1], "uint16")
     if a.dtype in (np.float32, np.float64):
@@ -166,7 +187,7 @@ class EncodedFrame:
 
     @property
     def size(self) -> Part:
-        """The payload that knows the image size (a raw array's), else the depth part."""
+        """The payload that knows the image size (one the client made from an array), else the depth part."""
         return self.rgb if self.rgb.height is not None else self.depth
 
 
@@ -178,12 +199,16 @@ def encode_frame(
     Args:
         rgb, depth, intrinsics, depth_scale: as ``detect`` takes them.
         **fields: ``request_id``, ``frame_id``, ``stamp``, ``workspace_mask`` and ``object_mask`` when given;
-            every other name is a detection option.
+            ``rgb_encoding`` (``"raw"``, ``"png"``, ``"jpeg"``), ``jpeg_quality`` (1–100, default 90) and
+            ``depth_encoding`` (``"raw"``, ``"png"``) say how arrays are compressed before sending (default
+            raw; :class:`~e3grasp_client.codecs.FrameEncoding`); every other name is a detection option.
 
     Raises:
-        InvalidRequest: a shape, dtype, size or intrinsics value is wrong (``field`` names it).
+        InvalidRequest: a shape, dtype, size, encoding or intrinsics value is wrong (``field`` names it).
+        ImportError: ``rgb_encoding="jpeg"`` without OpenCV installed.
     """
-    rgb_part, depth_part = encode_rgb(rgb), encode_depth(depth)
+    encoding = FrameEncoding.pop_from(fields)
+    rgb_part, depth_part = encode_rgb(rgb, encoding), encode_depth(depth, encoding)
     check_same_size(rgb_part, depth_part)
     echo = {name: fields.pop(name, default) for name, default in (("request_id", ""), ("frame_id", ""), ("stamp", 0.0))}
     masks = {name: encode_mask(mask, name) for name in MASK_NAMES if (mask := fields.pop(name, None)) is not None}

@@ -1,8 +1,15 @@
 """PNG/JPEG image codec of the client: cv2 when it is installed, else the standard library's zlib.
 
-``encode_png`` writes 8-bit RGB PNGs and ``decode_image`` reads PNG/JPEG files; without OpenCV a small
-pure-Python reader handles 8-bit non-interlaced PNGs (RFC 2083), so a robot controller can write and
-read overlays with numpy alone. :mod:`e3grasp_client.overlay` re-exports both functions.
+``encode_png`` writes 8-bit RGB PNGs, ``encode_png16`` 16-bit grey PNGs (depth frames) and ``decode_image``
+reads PNG/JPEG files; without OpenCV a small pure-Python reader handles 8-bit non-interlaced PNGs
+(RFC 2083), so a robot controller can write and read overlays with numpy alone.
+:mod:`e3grasp_client.overlay` re-exports ``encode_png`` and ``decode_image``.
+
+The zlib writer applies the Sub row filter to every row, vectorised in numpy (a PNG encoder filters the
+original bytes, so no row waits for the one before it), then deflates the whole image in one call.
+Measured on a 1280x720 mosaic of four real camera frames (../shared/data/real, 2-core VM): RGB
+Sub + level 1 gives 49 % of raw in about 50 ms (cv2 level 1: 52 % in 80 ms; no filter: 62 %); depth Sub
++ ``Z_RLE`` gives 18 % of raw in about 16 ms (cv2 level 1: 20 % in 28 ms).
 """
 
 from __future__ import annotations
@@ -13,11 +20,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["decode_image", "encode_png"]
+__all__ = ["decode_image", "encode_png", "encode_png16"]
 
 
 def _png_chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+    crc = zlib.crc32(data, zlib.crc32(kind))  # no kind + data copy of a megabyte IDAT
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc & 0xFFFFFFFF)
 
 
 def encode_png(rgb: np.ndarray, compression: int = 1, backend: str = "auto") -> bytes:
@@ -46,14 +54,44 @@ def encode_png(rgb: np.ndarray, compression: int = 1, backend: str = "auto") -> 
         if ok:
             return data.tobytes()
     h, w = image.shape[:2]
-    raw = np.concatenate([np.zeros((h, 1), np.uint8), image.reshape(h, w * 3)], axis=1).tobytes()  # filter 0
-    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
-    return (
-        b"\x89PNG\r\n\x1a\n"
-        + _png_chunk(b"IHDR", header)
-        + _png_chunk(b"IDAT", zlib.compress(raw, compression))
-        + _png_chunk(b"IEND", b"")
-    )
+    idat = _deflate_sub_filtered(image.reshape(h, w * 3), 3, compression, zlib.Z_DEFAULT_STRATEGY)
+    return _png_file(w, h, 8, 2, idat)  # 8-bit RGB
+
+
+def encode_png16(depth: np.ndarray, compression: int = 1) -> bytes:
+    """Encode an (H, W) uint16 image (depth in sensor units) as a lossless 16-bit grey PNG, with zlib only.
+
+    Args:
+        depth: the image.
+        compression: zlib level 0–9. Depth is deflated with the run-length strategy (``Z_RLE``), which
+            on real depth frames is both smaller and faster than the default strategy at any level (runs
+            of equal Sub-filtered bytes: flat surfaces and holes), so the level hardly matters.
+
+    Raises:
+        ValueError: ``depth`` is not an (H, W) uint16 array.
+    """
+    image = np.asarray(depth)
+    if image.ndim != 2 or image.dtype != np.uint16:
+        raise ValueError(f"depth: must be an (H, W) uint16 array, got shape {image.shape} dtype {image.dtype}")
+    h, w = image.shape
+    rows = np.ascontiguousarray(image, dtype=">u2").view(np.uint8).reshape(h, w * 2)  # PNG is big-endian
+    return _png_file(w, h, 16, 0, _deflate_sub_filtered(rows, 2, compression, zlib.Z_RLE))  # 16-bit grey
+
+
+def _deflate_sub_filtered(rows: np.ndarray, bytes_per_pixel: int, level: int, strategy: int) -> bytes:
+    """The IDAT stream of (H, stride) uint8 scanlines, each with the Sub filter (type 1, RFC 2083 §6.3)."""
+    h, stride = rows.shape
+    lines = np.empty((h, stride + 1), np.uint8)
+    lines[:, 0] = 1
+    lines[:, 1 : 1 + bytes_per_pixel] = rows[:, :bytes_per_pixel]
+    np.subtract(rows[:, bytes_per_pixel:], rows[:, :-bytes_per_pixel], out=lines[:, 1 + bytes_per_pixel :])
+    deflate = zlib.compressobj(level, strategy=strategy)
+    return deflate.compress(lines.data) + deflate.flush()
+
+
+def _png_file(width: int, height: int, bit_depth: int, color_type: int, idat: bytes) -> bytes:
+    header = struct.pack(">IIBBBBB", width, height, bit_depth, color_type, 0, 0, 0)  # no interlace
+    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", idat) + _png_chunk(b"IEND", b"")
 
 
 def _unfilter_row(kind: int, row: bytearray, prior: bytes | bytearray, bpp: int) -> None:
