@@ -141,6 +141,23 @@ def test_camera_stream_prints_per_frame_latency_over_grpc(server: tuple[str, str
 
 
 @pytest.mark.parametrize("transport", ["rest", "grpc"])
+def test_async_controller_detects_every_camera_each_cycle(server: tuple[str, str], transport: str) -> None:
+    url, target = server
+    where = ["--url", url] if transport == "rest" else ["--grpc", target]
+    lines = _run_example("async_controller.py", *where, "--frames", str(REAL), "--cameras", "3", "--cycles", "2")
+    cameras = sorted(p.name for p in REAL.iterdir() if p.is_dir())[:3]
+    assert [line["cycle"] for line in lines] == [0, 1]
+    for line in lines:
+        reports = line["cameras"]
+        assert [r["camera"] for r in reports] == cameras
+        assert all(r["status"] == "ok" and r["grasps"] >= 1 and r["server_ms"] > 0 for r in reports), reports
+        assert line["best_camera"] == max(reports, key=lambda r: r["best_score"])["camera"]
+        assert line["wall_ms"] > 0
+    # The same frames each cycle: the same grasps.
+    assert [r["best_position"] for r in lines[0]["cameras"]] == [r["best_position"] for r in lines[1]["cameras"]]
+
+
+@pytest.mark.parametrize("transport", ["rest", "grpc"])
 def test_client_detect_cli_writes_json_and_overlay(server: tuple[str, str], tmp_path: Path, transport: str) -> None:
     url, target = server
     frame = REAL / "mustard"

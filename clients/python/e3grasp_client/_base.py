@@ -1,41 +1,40 @@
-"""What the REST and gRPC clients share: the ``detect`` signature, the frame checks, retries, lifecycle.
+"""What all four clients share: the ``detect`` signature, the frame checks, retries, lifecycle.
 
-A transport supplies two things: ``_prepare`` (an :class:`EncodedFrame` → its own request: an HTTP body
-or a ``DetectPayload``) and ``_send`` (one attempt within the remaining deadline). Everything else, the
-checks that fail before sending included, is written once here, as httpx's ``BaseClient`` does for its
-sync and async clients.
+``GraspClient`` / ``GraspGrpcClient`` (sync) and ``AsyncGraspClient`` / ``AsyncGraspGrpcClient``
+(asyncio) are twins, as httpx's ``Client`` / ``AsyncClient`` and tritonclient's ``aio`` clients are.
+:class:`DetectMethods` writes ``detect`` once for all of them: it checks and encodes the frame
+(``encode_frame``) and hands it to the transport's ``_prepare`` (an :class:`EncodedFrame` → its own
+request: an HTTP body or a ``DetectPayload``), both inside the request builder it passes to ``_call``.
+``_call`` is where the flavours part: :class:`BaseGraspClient` builds the request and runs
+:func:`call_with_retry` around a blocking ``_send``; :class:`AsyncBaseGraspClient`'s ``_call`` is a
+coroutine that builds it and awaits :func:`acall_with_retry` around an ``async`` ``_send``. So an async
+``detect`` does nothing until it is awaited, like an ``async def``, and its errors (a bad frame's
+``InvalidRequest`` included) arrive from the ``await``, where ``asyncio.gather`` can collect them.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, TypeVar
+from collections.abc import Callable, Coroutine
+from typing import Any, Generic, TypeVar
 
 from e3grasp_client._frames import EncodedFrame, ImageLike, encode_frame
 from e3grasp_client._result import DetectResult
-from e3grasp_client._retry import RetryPolicy, call_with_retry
+from e3grasp_client._retry import RetryPolicy, acall_with_retry, call_with_retry
 
 _Client = TypeVar("_Client", bound="BaseGraspClient")
+_AsyncClient = TypeVar("_AsyncClient", bound="AsyncBaseGraspClient")
+# What ``detect`` returns: a DetectResult (sync clients) or a coroutine that gives one (async clients).
+R = TypeVar("R")
+AwaitedResult = Coroutine[Any, Any, DetectResult]
 
 
-class BaseGraspClient(ABC):
-    """The method set both synchronous clients offer (``GraspClient``, ``GraspGrpcClient``)."""
+class DetectMethods(ABC, Generic[R]):
+    """``detect`` and the transport hooks, written once for the sync and the async clients."""
 
     timeout_s: float
     retry: RetryPolicy
 
-    # ----------------------------------------------------------------- lifecycle
-    @abstractmethod
-    def close(self) -> None:
-        """Release the connection."""
-
-    def __enter__(self: _Client) -> _Client:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # ----------------------------------------------------------------- detect
     def detect(
         self,
         rgb: ImageLike,
@@ -50,8 +49,8 @@ class BaseGraspClient(ABC):
         workspace_mask: Any = None,
         object_mask: Any = None,
         **options: Any,
-    ) -> DetectResult:
-        """Detect grasps in one frame.
+    ) -> R:
+        """Detect grasps in one frame (async clients: ``await client.detect(...)``, which runs nothing until awaited).
 
         Args:
             rgb: (H, W, 3) uint8 RGB array, or PNG/JPEG bytes.
@@ -69,27 +68,74 @@ class BaseGraspClient(ABC):
                 ``rank="geometry"`` (network score combined with an antipodal contact score).
 
         Returns:
-            :class:`DetectResult` (``.grasps``, ``.timings``, ``.warnings``, ``.model_id``).
+            :class:`DetectResult` (``.grasps``, ``.timings``, ``.warnings``, ``.model_id``); the async
+            clients return a coroutine that gives it.
 
         Raises:
             InvalidRequest: bad input (``.field`` names it), before sending when the client can tell.
             PayloadTooLarge, Overloaded, DeadlineExceeded, ServerUnavailable, ServerError.
         """
-        frame = encode_frame(
-            rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
-            stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
-        )  # fmt: skip
-        return self._call(self._prepare(frame), timeout_s)
 
-    def _call(self, request: Any, timeout_s: float | None) -> DetectResult:
-        """Send ``request`` with retries within ``timeout_s`` (default: the client's)."""
-        return call_with_retry(lambda remaining: self._send(request, remaining), self.retry,
-                               timeout_s or self.timeout_s)  # fmt: skip
+        def request() -> Any:
+            frame = encode_frame(
+                rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
+                stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
+            )  # fmt: skip
+            return self._prepare(frame)
+
+        return self._call(request, timeout_s)
 
     @abstractmethod
     def _prepare(self, frame: EncodedFrame) -> Any:
         """The transport's request for a checked, encoded frame (built once, sent on every attempt)."""
 
     @abstractmethod
+    def _call(self, request: Callable[[], Any], timeout_s: float | None) -> R:
+        """Build the request with ``request()`` (once, however many attempts follow) and send it with
+        retries within ``timeout_s`` (default: the client's)."""
+
+
+class BaseGraspClient(DetectMethods[DetectResult]):
+    """The method set both synchronous clients offer (``GraspClient``, ``GraspGrpcClient``)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the connection."""
+
+    def __enter__(self: _Client) -> _Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _call(self, request: Callable[[], Any], timeout_s: float | None) -> DetectResult:
+        built = request()
+        return call_with_retry(lambda remaining: self._send(built, remaining), self.retry, timeout_s or self.timeout_s)
+
+    @abstractmethod
     def _send(self, request: Any, remaining_s: float | None) -> DetectResult:
+        """One attempt within the remaining deadline; raises the client's errors."""
+
+
+class AsyncBaseGraspClient(DetectMethods[AwaitedResult]):
+    """The method set both asyncio clients offer (``AsyncGraspClient``, ``AsyncGraspGrpcClient``)."""
+
+    @abstractmethod
+    async def close(self) -> None:
+        """Release the connection."""
+
+    async def __aenter__(self: _AsyncClient) -> _AsyncClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    async def _call(self, request: Callable[[], Any], timeout_s: float | None) -> DetectResult:
+        built = request()
+        return await acall_with_retry(
+            lambda remaining: self._send(built, remaining), self.retry, timeout_s or self.timeout_s
+        )
+
+    @abstractmethod
+    async def _send(self, request: Any, remaining_s: float | None) -> DetectResult:
         """One attempt within the remaining deadline; raises the client's errors."""

@@ -1,13 +1,20 @@
-"""gRPC client: ``GraspGrpcClient(target).detect(...)`` (unary) and ``.stream(frames)`` (bidirectional).
+"""gRPC client: ``GraspGrpcClient(target).detect(...)`` (unary) and ``.stream(frames)`` (bidirectional), and
+what its asyncio twin (``AsyncGraspGrpcClient``, ``_async_grpc.py``, on ``grpc.aio``) shares with it.
 
 Message limits are raised on the client as well (64 MiB), so a 1280x720 RGB-D frame (4.6 MB, over
 gRPC's 4 MiB default) passes and the server's own limit decides what is too large.
+
+Shared by both flavours, so only the I/O differs between them: :class:`GrpcClientCommon` (the constructor, the
+bound RPCs, ``_prepare``), :func:`payload_from_frame` (an encoded frame → the request), :func:`rpc_errors`
+/ :func:`error_from_rpc` (a gRPC status → the client's errors), :func:`result_from_proto`,
+:func:`health_name`, :func:`model_info_dict` and :class:`StreamFeed` (a stream's frames → its requests).
 """
 
 from __future__ import annotations
 
-import itertools
-from collections.abc import Iterable, Iterator, Mapping
+from abc import ABC, abstractmethod
+from collections.abc import AsyncIterable, AsyncIterator, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import grpc
@@ -67,6 +74,15 @@ def error_from_rpc(err: grpc.RpcError) -> E3GraspError:
         # server stops). Nothing was computed, so it is as retryable as UNAVAILABLE.
         return ServerUnavailable(f"call cancelled by the server (draining or restarting?): {details}")
     return ServerError(f"{code.name}: {details}")
+
+
+@contextmanager
+def rpc_errors() -> Iterator[None]:
+    """Raise a ``grpc.RpcError`` (sync or ``grpc.aio``) as the client's error (:func:`error_from_rpc`)."""
+    try:
+        yield
+    except grpc.RpcError as err:
+        raise error_from_rpc(err) from None
 
 
 def _stream_error(error: pb.Error) -> E3GraspError:
@@ -130,7 +146,11 @@ def build_payload(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: A
 
 
 def payload_from_frame(frame: EncodedFrame) -> DetectPayload:
-    """The ``DetectPayload`` of a checked, encoded frame (the pixels stay views)."""
+    """The ``DetectPayload`` of a checked, encoded frame (the pixels stay views).
+
+    The one step from an :class:`EncodedFrame` to a gRPC request: ``GraspGrpcClient`` and
+    ``AsyncGraspGrpcClient`` both call it (``GrpcClientCommon._prepare``), and so do ``stream`` frames.
+    """
     header = pb.DetectRequest(
         request_id=frame.request_id,
         rgb_encoding=_ENCODING[frame.rgb.encoding],
@@ -170,8 +190,156 @@ class _HealthCodec:
         return data[1] if len(data) >= 2 and data[0] == 0x08 else 0
 
 
-class GraspGrpcClient(BaseGraspClient):
-    """Synchronous gRPC client of the e3grasp service.
+UNREACHABLE = "UNREACHABLE"
+_HEALTH_NAMES = {1: "SERVING", 2: "NOT_SERVING", 3: "SERVICE_UNKNOWN"}
+
+
+def health_name(status: int) -> str:
+    """A grpc.health.v1 ServingStatus number as its name (``SERVING``, ``NOT_SERVING`` ...)."""
+    return _HEALTH_NAMES.get(status, "UNKNOWN")
+
+
+def model_info_dict(reply: pb.ModelInfo) -> dict[str, Any]:
+    """A GetModelInfo reply as the dict ``model_info()`` returns (proto field names kept)."""
+    return json_format.MessageToDict(reply, preserving_proto_field_name=True)
+
+
+def channel_options(max_message_bytes: int) -> list[tuple[str, Any]]:
+    """Channel options of both flavours: the send/receive limits raised to ``max_message_bytes``."""
+    return [
+        ("grpc.max_send_message_length", max_message_bytes),
+        ("grpc.max_receive_message_length", max_message_bytes),
+    ]
+
+
+StreamFrame = Frame | Mapping[str, Any] | pb.DetectRequest | DetectPayload
+Request = pb.DetectRequest | DetectPayload
+
+
+def stream_request(frame: StreamFrame, number: str) -> Request:
+    """One stream frame as its request, with id ``number`` when it brings none.
+
+    ``Frame`` objects and mappings with its keys are checked and encoded (``build_payload``); prepared
+    requests (``DetectRequest`` messages, ``build_payload`` results) go as they are.
+    """
+    if isinstance(frame, (pb.DetectRequest, DetectPayload)):
+        header = frame if isinstance(frame, pb.DetectRequest) else frame.header
+        if not header.request_id:
+            header.request_id = number
+        return frame
+    f = frame if isinstance(frame, Frame) else Frame(**frame)
+    return build_payload(
+        f.rgb, f.depth, f.intrinsics, depth_scale=f.depth_scale, request_id=f.request_id or number,
+        frame_id=f.frame_id, stamp=f.stamp, **f.options,
+    )  # fmt: skip
+
+
+class StreamFeed:
+    """The requests of one ``DetectStream``: frames numbered "0", "1", ... and made requests by
+    :func:`stream_request`, for the sync (:meth:`requests`) or the asyncio (:meth:`arequests`) channel.
+
+    gRPC reports a failure of the request iterator (a bad frame, a camera error) only as a cancelled
+    call; the feed keeps the failure, so the stream raises it instead (:meth:`error`).
+    """
+
+    def __init__(self, frames: Iterable[StreamFrame] | AsyncIterable[StreamFrame]) -> None:
+        self._frames = frames
+        self._count = 0
+        self.failure: Exception | None = None
+
+    def _next(self, frame: StreamFrame) -> Request:
+        request = stream_request(frame, str(self._count))
+        self._count += 1
+        return request
+
+    def requests(self) -> Iterator[Request]:
+        """The requests of a sync iterable of frames."""
+        try:
+            if not isinstance(self._frames, Iterable):
+                raise TypeError("GraspGrpcClient.stream takes an iterable of frames; use AsyncGraspGrpcClient")
+            for frame in self._frames:
+                yield self._next(frame)
+        except Exception as err:
+            self.failure = err
+            raise
+
+    async def arequests(self) -> AsyncIterator[Request]:
+        """The requests of an async or a sync iterable of frames."""
+        try:
+            if isinstance(self._frames, AsyncIterable):
+                async for frame in self._frames:
+                    yield self._next(frame)
+            else:
+                for frame in self._frames:
+                    yield self._next(frame)
+        except Exception as err:
+            self.failure = err
+            raise
+
+    def error(self, err: grpc.RpcError) -> Exception:
+        """What the stream raises for ``err``: the feed's own failure, else the mapped status."""
+        return self.failure or error_from_rpc(err)
+
+
+class GrpcClientCommon(ABC):
+    """Constructor, the bound RPCs and request building of ``GraspGrpcClient`` and ``AsyncGraspGrpcClient``.
+
+    The two differ in ``_open_channel``: a ``grpc`` or a ``grpc.aio`` channel, and how the API key goes.
+    """
+
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 10.0,
+        retry: RetryPolicy | None = None,
+        max_message_bytes: int = CLIENT_MAX_MESSAGE_BYTES,
+        api_key: str | None = None,
+        tls: bool = False,
+        root_certificates: bytes | None = None,
+    ) -> None:
+        """The arguments are described on :class:`GraspGrpcClient`."""
+        tls = tls or target.startswith("grpcs://") or root_certificates is not None
+        self.target = target.removeprefix("grpc://").removeprefix("grpcs://")
+        self.timeout_s = timeout_s
+        self.retry = retry or RetryPolicy()
+        self._channel = self._open_channel(channel_options(max_message_bytes), tls, root_certificates, api_key)
+        self._bind(self._channel)
+
+    @abstractmethod
+    def _open_channel(
+        self, options: list[tuple[str, Any]], tls: bool, root_certificates: bytes | None, api_key: str | None
+    ) -> Any:
+        """The channel to ``self.target`` (over TLS when ``tls``, trusting ``root_certificates`` when given)
+        whose calls send ``api_key``."""
+
+    def _bind(self, channel: Any) -> None:
+        """The RPCs on ``channel`` (a ``grpc.Channel`` or a ``grpc.aio.Channel``: the same calls make them).
+
+        Detect and DetectStream use the zero-copy request encoder (wire); GetModelInfo uses the stub.
+        """
+        self._stub = pb_grpc.GraspDetectionStub(channel)
+        self._detect_rpc = channel.unary_unary(
+            DETECT_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
+        )
+        self._stream_rpc = channel.stream_stream(
+            STREAM_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
+        )
+        self._health = channel.unary_unary(
+            "/grpc.health.v1.Health/Check",
+            request_serializer=_HealthCodec.encode,
+            response_deserializer=_HealthCodec.decode,
+        )
+
+    def _prepare(self, frame: EncodedFrame) -> DetectPayload:
+        return payload_from_frame(frame)
+
+    def _timeout(self, timeout_s: float | None) -> float:
+        return timeout_s or self.timeout_s
+
+
+class GraspGrpcClient(GrpcClientCommon, BaseGraspClient):
+    """Synchronous gRPC client of the e3grasp service (``AsyncGraspGrpcClient`` is its asyncio twin).
 
     Args:
         target: ``host:port`` (a ``grpc://`` prefix is accepted).
@@ -188,42 +356,11 @@ class GraspGrpcClient(BaseGraspClient):
         ...         print(result.request_id, len(result.grasps))
     """
 
-    def __init__(
-        self,
-        target: str,
-        *,
-        timeout_s: float = 10.0,
-        retry: RetryPolicy | None = None,
-        max_message_bytes: int = CLIENT_MAX_MESSAGE_BYTES,
-        api_key: str | None = None,
-        tls: bool = False,
-        root_certificates: bytes | None = None,
-    ) -> None:
-        tls = tls or target.startswith("grpcs://")
-        self.target = target.removeprefix("grpc://").removeprefix("grpcs://")
-        self.timeout_s = timeout_s
-        self.retry = retry or RetryPolicy()
-        options = [
-            ("grpc.max_send_message_length", max_message_bytes),
-            ("grpc.max_receive_message_length", max_message_bytes),
-        ]
+    def _open_channel(
+        self, options: list[tuple[str, Any]], tls: bool, root_certificates: bytes | None, api_key: str | None
+    ) -> grpc.Channel:
         self._raw_channel = open_channel(self.target, options, tls=tls, root_certificates=root_certificates)
-        self._channel = (
-            grpc.intercept_channel(self._raw_channel, ApiKeyInterceptor(api_key)) if api_key else self._raw_channel
-        )
-        self._stub = pb_grpc.GraspDetectionStub(self._channel)
-        # Detect and DetectStream with the zero-copy request encoder (wire); GetModelInfo uses the stub.
-        self._detect_rpc = self._channel.unary_unary(
-            DETECT_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
-        )
-        self._stream_rpc = self._channel.stream_stream(
-            STREAM_METHOD, request_serializer=encode_request, response_deserializer=pb.DetectResponse.FromString
-        )
-        self._health = self._channel.unary_unary(
-            "/grpc.health.v1.Health/Check",
-            request_serializer=_HealthCodec.encode,
-            response_deserializer=_HealthCodec.decode,
-        )
+        return grpc.intercept_channel(self._raw_channel, ApiKeyInterceptor(api_key)) if api_key else self._raw_channel
 
     # ----------------------------------------------------------------- lifecycle
     def close(self) -> None:
@@ -235,10 +372,10 @@ class GraspGrpcClient(BaseGraspClient):
         """grpc.health.v1 status of ``service`` ("" = liveness): ``SERVING``, ``NOT_SERVING``, ``UNKNOWN``
         or ``UNREACHABLE``."""
         try:
-            status = self._health(service, timeout=timeout_s or self.timeout_s)
+            status = self._health(service, timeout=self._timeout(timeout_s))
         except grpc.RpcError:
-            return "UNREACHABLE"
-        return {1: "SERVING", 2: "NOT_SERVING", 3: "SERVICE_UNKNOWN"}.get(status, "UNKNOWN")
+            return UNREACHABLE
+        return health_name(status)
 
     def is_live(self, timeout_s: float | None = None) -> bool:
         """Health of service "" is SERVING."""
@@ -250,36 +387,27 @@ class GraspGrpcClient(BaseGraspClient):
 
     def model_info(self, timeout_s: float | None = None) -> dict[str, Any]:
         """GetModelInfo as a dict (model id, variant, input size, limits, full info)."""
-        try:
-            reply = self._stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=timeout_s or self.timeout_s)
-        except grpc.RpcError as err:
-            raise error_from_rpc(err) from None
-        return json_format.MessageToDict(reply, preserving_proto_field_name=True)
+        with rpc_errors():
+            reply = self._stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=self._timeout(timeout_s))
+        return model_info_dict(reply)
 
     # ----------------------------------------------------------------- detect
-    def detect_request(self, request: pb.DetectRequest | DetectPayload, timeout_s: float | None = None) -> DetectResult:
+    def detect_request(self, request: Request, timeout_s: float | None = None) -> DetectResult:
         """Send a prepared request (a DetectRequest message or a ``build_payload`` result)."""
-        return self._call(request, timeout_s)
+        return self._call(lambda: request, timeout_s)
 
-    def _prepare(self, frame: EncodedFrame) -> DetectPayload:
-        return payload_from_frame(frame)
-
-    def _send(self, request: pb.DetectRequest | DetectPayload, remaining_s: float | None) -> DetectResult:
-        try:
+    def _send(self, request: Request, remaining_s: float | None) -> DetectResult:
+        with rpc_errors():
             return result_from_proto(self._detect_rpc(request, timeout=remaining_s))
-        except grpc.RpcError as err:
-            raise error_from_rpc(err) from None
 
-    def stream(
-        self,
-        frames: Iterable[Frame | Mapping[str, Any] | pb.DetectRequest | DetectPayload],
-        timeout_s: float | None = None,
-    ) -> Iterator[DetectResult]:
+    def stream(self, frames: Iterable[StreamFrame], timeout_s: float | None = None) -> Iterator[DetectResult]:
         """Stream frames and yield one result per processed frame (the camera-process path).
 
         Frames the server could not get to before a newer one arrived are skipped (latest frame wins);
-        their ids appear in the next result's ``dropped_request_ids``. A frame that fails yields a result
-        with ``.error`` set and the stream goes on. Frames without a ``request_id`` are numbered "0", "1", ...
+        their ids appear in the next result's ``dropped_request_ids``. A frame that fails on the server
+        yields a result with ``.error`` set and the stream goes on; one the client refuses (or an error
+        of ``frames`` itself) ends the stream with that error. Frames without a ``request_id`` are
+        numbered "0", "1", ...
 
         With ``options={"track": True}`` the server tracks grasps across this stream's frames: each grasp
         carries a stable ``track_ids`` entry (0 until its track is confirmed) and its ``ages``, poses are
@@ -291,25 +419,9 @@ class GraspGrpcClient(BaseGraspClient):
                 messages or ``build_payload`` results).
             timeout_s: deadline of the whole stream (default: none).
         """
-        counter = itertools.count()
-
-        def requests() -> Iterator[pb.DetectRequest | DetectPayload]:
-            for frame in frames:
-                number = str(next(counter))
-                if isinstance(frame, (pb.DetectRequest, DetectPayload)):
-                    header = frame if isinstance(frame, pb.DetectRequest) else frame.header
-                    if not header.request_id:
-                        header.request_id = number
-                    yield frame
-                    continue
-                f = frame if isinstance(frame, Frame) else Frame(**frame)
-                yield build_payload(
-                    f.rgb, f.depth, f.intrinsics, depth_scale=f.depth_scale, request_id=f.request_id or number,
-                    frame_id=f.frame_id, stamp=f.stamp, **f.options,
-                )  # fmt: skip
-
+        feed = StreamFeed(frames)
         try:
-            for msg in self._stream_rpc(requests(), timeout=timeout_s):
+            for msg in self._stream_rpc(feed.requests(), timeout=timeout_s):
                 yield result_from_proto(msg)
         except grpc.RpcError as err:
-            raise error_from_rpc(err) from None
+            raise feed.error(err) from None
