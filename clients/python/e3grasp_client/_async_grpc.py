@@ -57,8 +57,19 @@ class AsyncGraspGrpcClient(GrpcClientCommon, AsyncBaseGraspClient):
 
     # ----------------------------------------------------------------- lifecycle
     async def close(self) -> None:
-        """Close the channel (calls still running are cancelled)."""
+        """Close the channel (calls still running are cancelled) and the shared-memory region, if any."""
+        await self._close_shared_memory()
         await self._channel.close()
+
+    async def _aregister_region(self, name: str, byte_size: int) -> None:
+        request = pb.RegisterSharedMemoryRequest(name=name, byte_size=byte_size)
+        with rpc_errors():
+            await self._stub.RegisterSharedMemory(request, timeout=self.timeout_s, metadata=self._metadata)
+
+    async def _aunregister_region(self, name: str) -> None:
+        request = pb.UnregisterSharedMemoryRequest(name=name)
+        with rpc_errors():
+            await self._stub.UnregisterSharedMemory(request, timeout=self.timeout_s, metadata=self._metadata)
 
     # ----------------------------------------------------------------- health and info
     async def health(self, service: str = "", timeout_s: float | None = None) -> str:

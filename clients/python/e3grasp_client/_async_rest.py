@@ -14,11 +14,13 @@ import httpx
 
 from e3grasp_client._base import AsyncBaseGraspClient
 from e3grasp_client._errors import E3GraspError
+from e3grasp_client._http_status import raise_for_response
 from e3grasp_client._rest import (
     DETECT_PATH,
     LIVE_PATH,
     MODEL_PATH,
     READY_PATH,
+    SHM_PATH,
     RequestBody,
     RestClientCommon,
     model_info_from_response,
@@ -41,8 +43,19 @@ class AsyncGraspClient(RestClientCommon[httpx.AsyncClient], AsyncBaseGraspClient
 
     # ----------------------------------------------------------------- lifecycle
     async def close(self) -> None:
-        """Close the connection pool."""
+        """Close the connection pool (and unregister and unlink the shared-memory region, if any)."""
+        await self._close_shared_memory()
         await self._http.aclose()
+
+    async def _aregister_region(self, name: str, byte_size: int) -> None:
+        path = SHM_PATH.format(name=name, action="register")
+        with transport_errors(f"POST {path}", self.url):
+            raise_for_response(await self._http.post(path, json={"byte_size": byte_size}))
+
+    async def _aunregister_region(self, name: str) -> None:
+        path = SHM_PATH.format(name=name, action="unregister")
+        with transport_errors(f"POST {path}", self.url):
+            raise_for_response(await self._http.post(path))
 
     # ----------------------------------------------------------------- health and info
     async def _get(self, path: str, timeout_s: float | None) -> httpx.Response:

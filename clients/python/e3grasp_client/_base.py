@@ -14,13 +14,16 @@ coroutine that builds it and awaits :func:`acall_with_retry` around an ``async``
 
 from __future__ import annotations
 
+import asyncio
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Coroutine
+from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from e3grasp_client._frames import EncodedFrame, ImageLike, encode_frame
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy, acall_with_retry, call_with_retry
+from e3grasp_client.shared_memory import SharedMemoryLease, SharedMemoryPool
 
 _Client = TypeVar("_Client", bound="BaseGraspClient")
 _AsyncClient = TypeVar("_AsyncClient", bound="AsyncBaseGraspClient")
@@ -29,11 +32,25 @@ R = TypeVar("R")
 AwaitedResult = Coroutine[Any, Any, DetectResult]
 
 
+@dataclass
+class Leased:
+    """A built request whose pixels sit in a shared-memory slot, released once the call is over."""
+
+    request: Any
+    lease: SharedMemoryLease
+
+
+def _unwrap(built: Any) -> tuple[Any, SharedMemoryLease | None]:
+    return (built.request, built.lease) if isinstance(built, Leased) else (built, None)
+
+
 class DetectMethods(ABC, Generic[R]):
     """``detect`` and the transport hooks, written once for the sync and the async clients."""
 
     timeout_s: float
     retry: RetryPolicy
+    # Set by clients built with ``shared_memory=True`` (same host as the server): frames go through it.
+    _shm_pool: SharedMemoryPool | None = None
 
     def detect(
         self,
@@ -81,13 +98,17 @@ class DetectMethods(ABC, Generic[R]):
                 rgb, depth, intrinsics, depth_scale=depth_scale, request_id=request_id, frame_id=frame_id,
                 stamp=stamp, workspace_mask=workspace_mask, object_mask=object_mask, **options,
             )  # fmt: skip
-            return self._prepare(frame)
+            if self._shm_pool is None:
+                return self._prepare(frame)
+            lease = self._shm_pool.lease(frame)
+            return Leased(self._prepare(frame, lease), lease)
 
         return self._call(request, timeout_s)
 
     @abstractmethod
-    def _prepare(self, frame: EncodedFrame) -> Any:
-        """The transport's request for a checked, encoded frame (built once, sent on every attempt)."""
+    def _prepare(self, frame: EncodedFrame, lease: SharedMemoryLease | None = None) -> Any:
+        """The transport's request for a checked, encoded frame (built once, sent on every attempt); with a
+        ``lease``, the parts it holds travel as shared-memory references instead of bytes."""
 
     @abstractmethod
     def _call(self, request: Callable[[], Any], timeout_s: float | None) -> R:
@@ -109,8 +130,13 @@ class BaseGraspClient(DetectMethods[DetectResult]):
         self.close()
 
     def _call(self, request: Callable[[], Any], timeout_s: float | None) -> DetectResult:
-        built = request()
-        return call_with_retry(lambda remaining: self._send(built, remaining), self.retry, timeout_s or self.timeout_s)
+        built, lease = _unwrap(request())
+        try:
+            return call_with_retry(lambda remaining: self._send(built, remaining), self.retry,
+                                   timeout_s or self.timeout_s)  # fmt: skip
+        finally:
+            if lease is not None:
+                lease.release()
 
     @abstractmethod
     def _send(self, request: Any, remaining_s: float | None) -> DetectResult:
@@ -131,10 +157,45 @@ class AsyncBaseGraspClient(DetectMethods[AwaitedResult]):
         await self.close()
 
     async def _call(self, request: Callable[[], Any], timeout_s: float | None) -> DetectResult:
-        built = request()
-        return await acall_with_retry(
-            lambda remaining: self._send(built, remaining), self.retry, timeout_s or self.timeout_s
-        )
+        if self._shm_pool is None:
+            built, lease = request(), None
+        else:
+            # The copy into the slot (and, on the first frame, the region's registration, which
+            # ``_register_region`` sends back to this loop) runs in a worker thread, off the event loop.
+            self._loop = asyncio.get_running_loop()
+            built, lease = _unwrap(await asyncio.to_thread(request))
+        try:
+            return await acall_with_retry(
+                lambda remaining: self._send(built, remaining), self.retry, timeout_s or self.timeout_s
+            )
+        finally:
+            if lease is not None:
+                lease.release()
+
+    def _register_region(self, name: str, byte_size: int) -> None:
+        """The pool's registration callback, called from the worker thread: run the RPC on the loop."""
+        asyncio.run_coroutine_threadsafe(self._aregister_region(name, byte_size), self._loop).result()
+
+    def _unregister_region(self, name: str) -> None:
+        asyncio.run_coroutine_threadsafe(self._aunregister_region(name), self._loop).result()
+
+    async def _aregister_region(self, name: str, byte_size: int) -> None:
+        raise NotImplementedError
+
+    async def _aunregister_region(self, name: str) -> None:
+        raise NotImplementedError
+
+    async def _close_shared_memory(self) -> None:
+        """Unregister (on this loop) and unlink the client's region, if it has one."""
+        if self._shm_pool is None:
+            return
+        name = self._shm_pool.region_name
+        if name is not None:
+            try:
+                await self._aunregister_region(name)
+            except Exception:  # noqa: BLE001 - the server may be gone; the region is still ours to unlink
+                pass
+        self._shm_pool.close(notify=False)
 
     @abstractmethod
     async def _send(self, request: Any, remaining_s: float | None) -> DetectResult:

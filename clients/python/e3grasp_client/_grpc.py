@@ -13,7 +13,7 @@ bound RPCs, ``_prepare``), :func:`payload_from_frame` (an encoded frame → the 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import AsyncIterable, AsyncIterator, Iterable, Iterator, Mapping
+from collections.abc import AsyncIterable, AsyncIterator, Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
@@ -35,6 +35,7 @@ from e3grasp_client._errors import (
 from e3grasp_client._frames import EncodedFrame, Frame, ImageLike, Part, encode_frame
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy
+from e3grasp_client.shared_memory import DEFAULT_SLOTS, SharedMemoryLease, SharedMemoryPool
 from e3grasp_client.wire import SERVICE_NAME, DetectPayload, encode_request, grasps_from_proto, pb, pb_grpc
 
 CLIENT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024
@@ -145,11 +146,12 @@ def build_payload(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: A
     return payload_from_frame(encode_frame(rgb, depth, intrinsics, **kwargs))
 
 
-def payload_from_frame(frame: EncodedFrame) -> DetectPayload:
+def payload_from_frame(frame: EncodedFrame, lease: SharedMemoryLease | None = None) -> DetectPayload:
     """The ``DetectPayload`` of a checked, encoded frame (the pixels stay views).
 
     The one step from an :class:`EncodedFrame` to a gRPC request: ``GraspGrpcClient`` and
     ``AsyncGraspGrpcClient`` both call it (``GrpcClientCommon._prepare``), and so do ``stream`` frames.
+    With a ``lease``, the parts it holds travel as ``rgb_shm`` / ``depth_shm`` references, not bytes.
     """
     header = pb.DetectRequest(
         request_id=frame.request_id,
@@ -164,7 +166,14 @@ def payload_from_frame(frame: EncodedFrame) -> DetectPayload:
         frame_id=frame.frame_id,
         stamp=frame.stamp,
     )
-    return DetectPayload(header, frame.rgb.data, frame.depth.data)
+    pixels = {"rgb": frame.rgb.data, "depth": frame.depth.data}
+    for name, ref in (("rgb", lease.rgb if lease else None), ("depth", lease.depth if lease else None)):
+        if ref is not None:
+            getattr(header, f"{name}_shm").CopyFrom(
+                pb.SharedMemoryRef(region=ref.region, offset=ref.offset, byte_size=ref.byte_size)
+            )
+            pixels[name] = b""
+    return DetectPayload(header, pixels["rgb"], pixels["depth"])
 
 
 def build_request(rgb: ImageLike, depth: ImageLike, intrinsics: Any, **kwargs: Any) -> pb.DetectRequest:
@@ -287,6 +296,11 @@ class GrpcClientCommon(ABC):
     The two differ in ``_open_channel``: a ``grpc`` or a ``grpc.aio`` channel, and how the API key goes.
     """
 
+    _shm_pool: SharedMemoryPool | None
+    # The flavour's region calls: the sync client sends the RPC, the async one runs it on its loop.
+    _register_region: Callable[[str, int], None]
+    _unregister_region: Callable[[str], None]
+
     def __init__(
         self,
         target: str,
@@ -297,6 +311,8 @@ class GrpcClientCommon(ABC):
         api_key: str | None = None,
         tls: bool = False,
         root_certificates: bytes | None = None,
+        shared_memory: bool = False,
+        shared_memory_slots: int = DEFAULT_SLOTS,
     ) -> None:
         """The arguments are described on :class:`GraspGrpcClient`."""
         tls = tls or target.startswith("grpcs://") or root_certificates is not None
@@ -305,6 +321,8 @@ class GrpcClientCommon(ABC):
         self.retry = retry or RetryPolicy()
         self._channel = self._open_channel(channel_options(max_message_bytes), tls, root_certificates, api_key)
         self._bind(self._channel)
+        if shared_memory:
+            self._shm_pool = SharedMemoryPool(self._register_region, self._unregister_region, shared_memory_slots)
 
     @abstractmethod
     def _open_channel(
@@ -331,8 +349,8 @@ class GrpcClientCommon(ABC):
             response_deserializer=_HealthCodec.decode,
         )
 
-    def _prepare(self, frame: EncodedFrame) -> DetectPayload:
-        return payload_from_frame(frame)
+    def _prepare(self, frame: EncodedFrame, lease: SharedMemoryLease | None = None) -> DetectPayload:
+        return payload_from_frame(frame, lease)
 
     def _timeout(self, timeout_s: float | None) -> float:
         return timeout_s or self.timeout_s
@@ -349,6 +367,9 @@ class GraspGrpcClient(GrpcClientCommon, BaseGraspClient):
         api_key: sent as ``x-api-key`` metadata on every call (servers started with ``E3GRASP_API_KEY``).
         tls: connect over TLS with the system's CA roots (also implied by a ``grpcs://`` prefix).
         root_certificates: PEM CA bundle to trust instead (implies TLS), e.g. a self-signed server cert.
+        shared_memory: same host as a server started with ``--shared-memory``: raw pixels go through a
+            shared-memory region this client owns instead of the socket (docs/shared-memory.md).
+        shared_memory_slots: frames that may be in flight at once through the region.
 
     Example:
         >>> with GraspGrpcClient("localhost:50051") as client:  # doctest: +SKIP
@@ -364,8 +385,19 @@ class GraspGrpcClient(GrpcClientCommon, BaseGraspClient):
 
     # ----------------------------------------------------------------- lifecycle
     def close(self) -> None:
-        """Close the channel."""
+        """Close the channel (and unregister and unlink the shared-memory region, if any)."""
+        if self._shm_pool is not None:
+            self._shm_pool.close()
         self._raw_channel.close()
+
+    def _register_region(self, name: str, byte_size: int) -> None:
+        with rpc_errors():
+            self._stub.RegisterSharedMemory(pb.RegisterSharedMemoryRequest(name=name, byte_size=byte_size),
+                                            timeout=self.timeout_s)  # fmt: skip
+
+    def _unregister_region(self, name: str) -> None:
+        with rpc_errors():
+            self._stub.UnregisterSharedMemory(pb.UnregisterSharedMemoryRequest(name=name), timeout=self.timeout_s)
 
     # ----------------------------------------------------------------- health and info
     def health(self, service: str = "", timeout_s: float | None = None) -> str:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import base64
 import json
 import secrets
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, Generic, TypeVar
 
@@ -29,12 +29,14 @@ from e3grasp_client._http_status import raise_for_response
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy
 from e3grasp_client.rest_json import result_from_json
+from e3grasp_client.shared_memory import DEFAULT_SLOTS, SharedMemoryLease, SharedMemoryPool
 
 TRANSPORTS = ("raw", "multipart", "json")
 _MIME = {"raw": "application/octet-stream", "png": "image/png", "jpeg": "image/jpeg"}
 # Send slices this big: about what one send() moves on loopback, so no slice is copied twice.
 CHUNK_BYTES = 256 * 1024
 DETECT_PATH, MODEL_PATH, LIVE_PATH, READY_PATH = "/v1/grasps", "/v1/model", "/livez", "/readyz"
+SHM_PATH = "/v1/shared-memory/{name}/{action}"
 
 
 # The connection pool's class: httpx.Client (GraspClient) or httpx.AsyncClient (AsyncGraspClient).
@@ -48,6 +50,10 @@ class RestClientCommon(Generic[HttpClient]):
     """
 
     _http_class: type[HttpClient]
+    _shm_pool: SharedMemoryPool | None
+    # The flavour's region calls: the sync client posts them, the async one runs them on its loop.
+    _register_region: Callable[[str, int], None]
+    _unregister_region: Callable[[str], None]
 
     def __init__(
         self,
@@ -58,6 +64,8 @@ class RestClientCommon(Generic[HttpClient]):
         retry: RetryPolicy | None = None,
         headers: dict[str, str] | None = None,
         max_connections: int = 100,
+        shared_memory: bool = False,
+        shared_memory_slots: int = DEFAULT_SLOTS,
     ) -> None:
         """The arguments are described on :class:`GraspClient`."""
         if transport not in TRANSPORTS:
@@ -68,9 +76,11 @@ class RestClientCommon(Generic[HttpClient]):
         self.retry = retry or RetryPolicy()
         limits = httpx.Limits(max_connections=max_connections, max_keepalive_connections=max_connections)
         self._http: HttpClient = self._http_class(base_url=self.url, headers=headers, timeout=timeout_s, limits=limits)
+        if shared_memory:
+            self._shm_pool = SharedMemoryPool(self._register_region, self._unregister_region, shared_memory_slots)
 
-    def _prepare(self, frame: EncodedFrame) -> RequestBody:
-        return body_from_frame(frame, self.transport)
+    def _prepare(self, frame: EncodedFrame, lease: SharedMemoryLease | None = None) -> RequestBody:
+        return body_from_frame(frame, self.transport, lease)
 
     def _timeout(self, timeout_s: float | None) -> float:
         return timeout_s or self.timeout_s
@@ -119,6 +129,9 @@ class GraspClient(RestClientCommon[httpx.Client], BaseGraspClient):
         headers: extra HTTP headers (e.g. auth for a gateway).
         max_connections: most connections the pool keeps open (= requests in flight at once, for a client
             shared by threads or, in ``AsyncGraspClient``, by tasks); more wait for one within their timeout.
+        shared_memory: same host as a server started with ``--shared-memory``: raw pixels go through a
+            shared-memory region this client owns instead of the socket (docs/shared-memory.md).
+        shared_memory_slots: frames that may be in flight at once through the region.
 
     Example:
         >>> with GraspClient("http://localhost:8000") as client:  # doctest: +SKIP
@@ -130,8 +143,20 @@ class GraspClient(RestClientCommon[httpx.Client], BaseGraspClient):
 
     # ----------------------------------------------------------------- lifecycle
     def close(self) -> None:
-        """Close the connection pool."""
+        """Close the connection pool (and unregister and unlink the shared-memory region, if any)."""
+        if self._shm_pool is not None:
+            self._shm_pool.close()
         self._http.close()
+
+    def _register_region(self, name: str, byte_size: int) -> None:
+        path = SHM_PATH.format(name=name, action="register")
+        with transport_errors(f"POST {path}", self.url):
+            raise_for_response(self._http.post(path, json={"byte_size": byte_size}))
+
+    def _unregister_region(self, name: str) -> None:
+        path = SHM_PATH.format(name=name, action="unregister")
+        with transport_errors(f"POST {path}", self.url):
+            raise_for_response(self._http.post(path))
 
     # ----------------------------------------------------------------- health and info
     def _get(self, path: str, timeout_s: float | None) -> httpx.Response:
@@ -164,11 +189,12 @@ class GraspClient(RestClientCommon[httpx.Client], BaseGraspClient):
         return result_from_response(response)
 
 
-def body_from_frame(frame: EncodedFrame, transport: str) -> RequestBody:
+def body_from_frame(frame: EncodedFrame, transport: str, lease: SharedMemoryLease | None = None) -> RequestBody:
     """The REST request body of a checked, encoded frame in body format ``transport`` (pixels stay views).
 
     The one step from an :class:`EncodedFrame` to a REST request: ``GraspClient`` and ``AsyncGraspClient``
-    both call it (``RestClientCommon._prepare``).
+    both call it (``RestClientCommon._prepare``). With a ``lease`` holding the pixels, the body is a small
+    JSON document with ``rgb_shm`` / ``depth_shm`` references, whatever ``transport`` says.
     """
     meta: dict[str, Any] = {
         "intrinsics": frame.intrinsics,
@@ -186,8 +212,20 @@ def body_from_frame(frame: EncodedFrame, transport: str) -> RequestBody:
         meta["depth_dtype"] = frame.depth.dtype
     for name, part in frame.masks.items():
         meta[f"{name}_encoding"] = part.encoding
+    if lease is not None and (lease.rgb or lease.depth):
+        return _shm_body(meta, frame, lease)
     build = {"raw": _raw_body, "multipart": _multipart_body, "json": _json_body}[transport]
     return build(meta, frame.rgb, frame.depth, frame.masks)
+
+
+def _shm_body(meta: dict[str, Any], frame: EncodedFrame, lease: SharedMemoryLease) -> RequestBody:
+    body = {**meta, **{name: base64.b64encode(part.data).decode() for name, part in frame.masks.items()}}
+    for name, ref, part in (("rgb", lease.rgb, frame.rgb), ("depth", lease.depth, frame.depth)):
+        if ref is not None:
+            body[f"{name}_shm"] = ref.as_dict()
+        else:
+            body[name] = base64.b64encode(part.data).decode()
+    return RequestBody([json.dumps(body).encode()], {"Content-Type": "application/json"})
 
 
 def _raw_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
