@@ -109,7 +109,7 @@ class ServeProcess(LoopbackProcess):
         argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1"]
         argv += ["--max-batch-size", str(max_batch_size), "--max-delay-ms", str(max_delay_ms)]
         argv += ["--num-threads", str(args.threads), "--device", args.device, "--log-level", "warning"]
-        argv += ["--max-queue-size", "256", "--input-size", args.size]
+        argv += ["--max-queue-size", "256", "--input-size", args.size, "--shared-memory"]
         argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
         super().__init__(argv)
 
@@ -177,11 +177,16 @@ def _transport_calls(url: str, target: str, frame: tuple, prefix: str, closers: 
     rest = {t: GraspClient(url, transport=t, timeout_s=300, retry=no_retry) for t in ("raw", "multipart", "json")}
     grpc_client = GraspGrpcClient(target, timeout_s=300, retry=no_retry)
     stream = PingPongStream(grpc_client, lambda: build_payload(rgb, depth, k, top_k=TOP_K))
-    closers += [stream.close, grpc_client.close, *(c.close for c in rest.values())]
+    # Same-host shared memory: each call copies the frame into the client's region and sends a reference.
+    rest_shm = GraspClient(url, timeout_s=300, retry=no_retry, shared_memory=True)
+    grpc_shm = GraspGrpcClient(target, timeout_s=300, retry=no_retry, shared_memory=True)
+    closers += [stream.close, grpc_client.close, *(c.close for c in rest.values()), rest_shm.close, grpc_shm.close]
     return {
         **{f"{prefix}rest_{t}": (lambda c=c: c.detect(rgb, depth, k, top_k=TOP_K)) for t, c in rest.items()},
         f"{prefix}grpc_unary": lambda: grpc_client.detect(rgb, depth, k, top_k=TOP_K),
         f"{prefix}grpc_stream": stream,
+        f"{prefix}rest_shm": lambda: rest_shm.detect(rgb, depth, k, top_k=TOP_K),
+        f"{prefix}grpc_shm": lambda: grpc_shm.detect(rgb, depth, k, top_k=TOP_K),
     }
 
 

@@ -72,6 +72,11 @@ def rest_app(grasps: Grasps) -> FastAPI:
         await request.body()
         return Response(body, media_type="application/json")
 
+    # No-op region calls, so a shared_memory=True client's floor is its tiny request through this stack.
+    @app.post("/v1/shared-memory/{name}/{action}")
+    async def shared_memory() -> dict[str, object]:
+        return {"enabled": True, "regions": []}
+
     return app
 
 
@@ -93,9 +98,16 @@ def grpc_server(answer: bytes, port: int) -> grpc.aio.Server:
     def as_is(data: bytes) -> bytes:
         return data
 
+    async def region_call(_request: bytes, _context: Any) -> bytes:
+        return pb.SharedMemoryStatus(enabled=True).SerializeToString()
+
     handlers = {
         "Detect": grpc.unary_unary_rpc_method_handler(detect, decode_request, as_is),
         "DetectStream": grpc.stream_stream_rpc_method_handler(stream, decode_request, as_is),
+        **{
+            rpc: grpc.unary_unary_rpc_method_handler(region_call, as_is, as_is)
+            for rpc in ("RegisterSharedMemory", "UnregisterSharedMemory", "GetSharedMemoryStatus")
+        },
     }
     limits = [(f"grpc.max_{way}_message_length", MAX_MESSAGE_BYTES) for way in ("receive", "send")]
     server = grpc.aio.server(options=limits)
