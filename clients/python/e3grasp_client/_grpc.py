@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import AsyncIterable, AsyncIterator, Callable, Iterable, Iterator, Mapping
-from contextlib import contextmanager
 from typing import Any
 
 import grpc
@@ -23,16 +22,9 @@ from google.protobuf import json_format
 
 from e3grasp_client._auth import ApiKeyInterceptor, open_channel
 from e3grasp_client._base import BaseGraspClient
-from e3grasp_client._errors import (
-    DeadlineExceeded,
-    E3GraspError,
-    InvalidRequest,
-    Overloaded,
-    PayloadTooLarge,
-    ServerError,
-    ServerUnavailable,
-)
+from e3grasp_client._errors import InvalidRequest
 from e3grasp_client._frames import EncodedFrame, Frame, ImageLike, Part, encode_frame
+from e3grasp_client._grpc_status import error_from_rpc, rpc_errors, stream_error
 from e3grasp_client._result import DetectResult
 from e3grasp_client._retry import RetryPolicy
 from e3grasp_client.shared_memory import DEFAULT_SLOTS, SharedMemoryLease, SharedMemoryPool
@@ -48,57 +40,6 @@ _SCALARS = {"max_grasps", "min_score", "nms_distance", "nms_angle_deg", "min_wid
             "collision_check", "base_frame_id", "track", "workspace", "workspace_box_frame", "rank"}  # fmt: skip
 
 
-def _metadata(err: grpc.RpcError) -> dict[str, str]:
-    try:
-        return dict(err.trailing_metadata() or ())
-    except Exception:  # noqa: BLE001 - some errors (e.g. channel closed) carry no metadata
-        return {}
-
-
-def error_from_rpc(err: grpc.RpcError) -> E3GraspError:
-    """Map a gRPC error to the client's error tree."""
-    code, details = err.code(), err.details() or ""
-    meta = _metadata(err)
-    if code == grpc.StatusCode.INVALID_ARGUMENT:
-        return InvalidRequest(details, meta.get("e3grasp-field") or details.split(":")[0] or None)
-    if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
-        if "retry-after" in meta:
-            return Overloaded(details, float(meta["retry-after"]))
-        return PayloadTooLarge(details)
-    if code == grpc.StatusCode.DEADLINE_EXCEEDED:
-        return DeadlineExceeded(details or "deadline exceeded")
-    if code == grpc.StatusCode.UNAVAILABLE:
-        return ServerUnavailable(details or "unavailable")
-    if code == grpc.StatusCode.CANCELLED:
-        # This client never cancels a unary call itself: a CANCELLED status means the server dropped the
-        # call before its handler took it (grpc-core does this to calls still arriving when a draining
-        # server stops). Nothing was computed, so it is as retryable as UNAVAILABLE.
-        return ServerUnavailable(f"call cancelled by the server (draining or restarting?): {details}")
-    return ServerError(f"{code.name}: {details}")
-
-
-@contextmanager
-def rpc_errors() -> Iterator[None]:
-    """Raise a ``grpc.RpcError`` (sync or ``grpc.aio``) as the client's error (:func:`error_from_rpc`)."""
-    try:
-        yield
-    except grpc.RpcError as err:
-        raise error_from_rpc(err) from None
-
-
-def _stream_error(error: pb.Error) -> E3GraspError:
-    kinds: dict[str, type[E3GraspError]] = {
-        "RESOURCE_EXHAUSTED": Overloaded,
-        "DEADLINE_EXCEEDED": DeadlineExceeded,
-        "UNAVAILABLE": ServerUnavailable,
-    }
-    if error.code == "INVALID_ARGUMENT":
-        return InvalidRequest(error.message, error.field or None)
-    if error.code == "RESOURCE_EXHAUSTED" and error.field:
-        return PayloadTooLarge(error.message)
-    return kinds.get(error.code, ServerError)(error.message)
-
-
 def result_from_proto(msg: pb.DetectResponse) -> DetectResult:
     """A ``DetectResult`` from a DetectResponse."""
     result = DetectResult(
@@ -110,7 +51,7 @@ def result_from_proto(msg: pb.DetectResponse) -> DetectResult:
         stamp=msg.stamp,
         options=json_format.MessageToDict(msg.applied_options) if msg.HasField("applied_options") else {},
         dropped_request_ids=list(msg.dropped_request_ids),
-        error=_stream_error(msg.error) if msg.HasField("error") else None,
+        error=stream_error(msg.error) if msg.HasField("error") else None,
     )
     if msg.base_frame_id:
         result.grasps_base = grasps_from_proto(msg.grasps_base, msg.base_frame_id)
