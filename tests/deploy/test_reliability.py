@@ -1,5 +1,6 @@
-"""Reliability on loopback against real ``e3grasp serve`` processes: load across both transports, clients
-that go away mid-request, and SIGTERM under load. CI-sized; ``scripts/soak.py`` is the long run.
+"""Reliability on loopback against real ``e3grasp serve`` processes: load across every path (REST, gRPC
+unary, gRPC stream, shared memory over both), clients that go away mid-request, and SIGTERM under load.
+CI-sized; ``scripts/soak.py`` is the long run.
 
 "Work left behind" is read from the server's own metrics: ``e3grasp_batch_size_sum`` counts frames
 that went through the network, so a request whose client left while it was queued must not add to it.
@@ -44,11 +45,13 @@ def idle(server) -> bool:  # noqa: ANN001
 
 
 @pytest.mark.slow
-def test_load_across_both_transports(load_server) -> None:  # noqa: ANN001
-    soak.run_load(load_server.url, load_server.target, 64, CONCURRENCY)  # warm allocator, batch sizes, both paths
+def test_load_across_all_transports(load_server) -> None:  # noqa: ANN001
+    # The load server runs with --shared-memory, so all four paths: REST, gRPC unary, stream, shm (both clients).
+    transports = soak.TRANSPORTS
+    soak.run_load(load_server.url, load_server.target, 64, CONCURRENCY, transports=transports)  # warm every path
     rss_before = load_server.rss_mb()
     frames_before = computed(load_server)
-    report = soak.run_load(load_server.url, load_server.target, LOAD_REQUESTS, CONCURRENCY,
+    report = soak.run_load(load_server.url, load_server.target, LOAD_REQUESTS, CONCURRENCY, transports=transports,
                            timeout_s=REQUEST_TIMEOUT_S)  # fmt: skip
     rss_after = load_server.rss_mb()
     summary = {**report.as_dict(), "rss_mb_before": round(rss_before, 1), "rss_mb_after": round(rss_after, 1)}
@@ -56,7 +59,11 @@ def test_load_across_both_transports(load_server) -> None:  # noqa: ANN001
     assert report.sent == LOAD_REQUESTS
     assert report.failed == 0, report.failures
     assert report.succeeded + report.rejected == LOAD_REQUESTS
-    assert report.by_transport["rest"]["ok"] > 0 and report.by_transport["grpc"]["ok"] > 0
+    assert all(report.by_transport[t]["ok"] > 0 for t in ("rest", "grpc", "stream", "shm-rest", "shm-grpc"))
+    # the shm requests really went through shared memory, and the closed clients left nothing behind
+    shm_ok = report.by_transport["shm-rest"]["ok"] + report.by_transport["shm-grpc"]["ok"]
+    assert report.shm_requests_read_by_server >= shm_ok
+    assert report.shm_segments_left == 0 and report.shm_regions_left_on_server == 0
     # bounded: no successful request waited anywhere near its deadline
     assert report.percentile(99) < REQUEST_TIMEOUT_S * 1000 / 2
     assert rss_after - rss_before < RSS_GROWTH_LIMIT_MB
