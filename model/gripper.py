@@ -130,7 +130,15 @@ def _voxel_centroids(columns: np.ndarray, voxel_size: float, origin: np.ndarray)
     # Coordinates are >= origin (the points' minimum), so truncation is floor: one pass fewer.
     cells = ((columns - origin[:, None]) / voxel_size).astype(np.int64)
     dims = cells.max(axis=1) + 1
-    keys = (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2]  # one int64 per voxel
+    return _means_by_key(columns, (cells[0] * dims[1] + cells[1]) * dims[2] + cells[2])
+
+
+def _means_by_key(columns: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """(3, V) means of the columns of (3, P) ``columns`` that share a key, in ascending key order.
+
+    Each mean is the sum of its points in their order in ``columns`` (``np.bincount``), divided by the
+    count, whatever the keys' order: only which points share a key decides the values.
+    """
     # A stable argsort instead of np.unique: clouds from depth images come in long sorted runs, which
     # timsort merges faster than np.unique's quicksort; same voxels, same order, same sums.
     order = np.argsort(keys, kind="stable")
@@ -259,6 +267,43 @@ def _touched_columns(col_a: np.ndarray, col_c: np.ndarray, touched: np.ndarray, 
     return marks
 
 
+def _cropped_centroids(
+    columns: np.ndarray,
+    voxel_size: float,
+    origin: np.ndarray,
+    spread: np.ndarray,
+    axes: tuple[int, int, int],
+    slices: tuple[np.ndarray, ...],
+) -> np.ndarray | None:
+    """(3, V) centroids of the voxels in the columns some box touches, grouped column by column.
+
+    Columns are whole voxels: a point's column is its voxel cell // ``_COLUMN_VOXELS``. The cells are the
+    expression :func:`_voxel_centroids` evaluates, on the same floats, and the kept points keep the
+    cloud's order, so each centroid is bitwise the one the whole cloud's grid gives (whole voxels, same
+    sums in the same order); only the voxels' order differs: by column, then along the sorted axis, which
+    is nearly the order the column sort of :func:`grasp_collisions` wants. None when no box touches any
+    point's column.
+    """
+    a, s, b = axes  # columns over a and b, sorted along s
+    col_a, col_c, _, _, touched = slices
+    # The largest cell is the maximum's: (x − origin) / voxel_size is monotone in x, so no pass over the cells.
+    dims = (spread / voxel_size).astype(np.int64) + 1
+    # Coordinates are >= origin (the points' minimum), so truncation is floor.
+    cell_a = ((columns[a] - origin[a]) / voxel_size).astype(np.int64)
+    cell_b = ((columns[b] - origin[b]) / voxel_size).astype(np.int64)
+    n_b = int(dims[b] - 1) // _COLUMN_VOXELS + 1
+    column = (cell_a // _COLUMN_VOXELS) * n_b + cell_b // _COLUMN_VOXELS
+    marks = _touched_columns(col_a, col_c, touched, (int(dims[a] - 1) // _COLUMN_VOXELS + 1, n_b))
+    kept = np.flatnonzero(marks.ravel()[column])
+    if len(kept) == 0:
+        return None
+    cropped = columns[:, kept]
+    cell_s = ((cropped[s] - origin[s]) / voxel_size).astype(np.int64)
+    inner = (cell_a[kept] % _COLUMN_VOXELS) * _COLUMN_VOXELS + cell_b[kept] % _COLUMN_VOXELS
+    keys = (column[kept] * dims[s] + cell_s) * (_COLUMN_VOXELS * _COLUMN_VOXELS) + inner
+    return _means_by_key(cropped, keys)
+
+
 def grasp_collisions(
     points: np.ndarray,
     grasps: Grasps,
@@ -314,17 +359,11 @@ def grasp_collisions(
     axes = (a, c, b)  # columns over the two widest axes, sorted along the narrowest inside a column
     if voxel_size is not None:
         cell = _COLUMN_VOXELS * voxel_size
-        # Columns are whole voxels: a point's column is its voxel index // _COLUMN_VOXELS.
-        # Same cells as _voxel_centroids computes (coordinates >= origin: truncation is floor).
-        vox_a = ((columns[a] - origin[a]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
-        vox_c = ((columns[b] - origin[b]) / voxel_size).astype(np.int64) // _COLUMN_VOXELS
         slices = _column_slices(boxes, origin, cell, axes)
-        col_a, col_c, _, _, touched = slices
-        marks = _touched_columns(col_a, col_c, touched, (int(vox_a.max()) + 1, int(vox_c.max()) + 1))
-        kept = marks[vox_a, vox_c]
-        if not kept.any():
+        centroids = _cropped_centroids(columns, voxel_size, origin, spread, axes, slices)
+        if centroids is None:
             return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
-        columns = _voxel_centroids(columns[:, kept], voxel_size, origin)
+        columns = centroids
     else:
         cell = _COLUMN
         slices = _column_slices(boxes, origin, cell, axes)
