@@ -53,7 +53,10 @@ def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     order = np.argsort(-grasps.scores, kind="stable")
     t = grasps.translations[order]
-    close = np.linalg.norm(t[:, None] - t[None], axis=-1) < distance
+    # The pairwise distances as np.linalg.norm(t[:, None] − t[None], axis=−1) computes them (squares summed
+    # left to right, then the root), without its (N, N, 3) intermediates.
+    dx, dy, dz = (t[:, k, None] - t[None, :, k] for k in range(3))
+    close = np.sqrt(dx * dx + dy * dy + dz * dz) < distance
     r = np.asarray(grasps.rotations, dtype=np.float64)[order]
     # trace(Raᵀ Rb) = Σ_j col_j(Ra) · col_j(Rb); the finger flip negates columns 1 and 2.
     cols = [np.ascontiguousarray(r[:, :, j]) for j in range(3)]
@@ -134,29 +137,14 @@ def postprocess(
         Surviving grasps sorted by descending score, at most ``options.max_grasps``. With
         ``rank="geometry"`` the scores are the combined scores.
     """
-    g = candidates
-    finite = np.isfinite(g.translations).all(1) & np.isfinite(g.scores) & (g.translations[:, 2] > 0)
-    g = g[finite]
-    g = g[g.widths - width_margin <= options.max_width + WIDTH_SLACK]
+    g = candidates[_prefilter(candidates, source_intrinsics, options, width_margin)]
     g.widths = np.clip(g.widths, options.min_width, options.max_width)
-    if options.min_score > 0:
-        g = g[g.scores >= options.min_score]
-    if len(g) and (options.roi is not None or options.workspace_mask is not None or options.object_mask is not None):
-        k = source_intrinsics
-        uv = project_points(g.translations, k.fx, k.fy, k.cx, k.cy)
-        keep = np.ones(len(g), dtype=bool)
-        if options.roi is not None:
-            u0, v0, u1, v1 = options.roi
-            keep &= (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
-        for mask in (options.workspace_mask, options.object_mask):
-            if mask is not None:
-                keep &= _pixel_mask_keep(uv, mask)
-        g = g[keep]
     g, elsewhere = split_workspace(g, depth_m, intrinsics, options, warnings)
-    kept = _check_and_rank(g, depth_m, intrinsics, options, gripper)
+    cloud = _ObservedCloud(depth_m, intrinsics)
+    kept = _check_and_rank(g, cloud, depth_m, intrinsics, options, gripper)
     if len(elsewhere) and len(kept) < min(MIN_AUTO_GRASPS, options.max_grasps):
         # workspace="auto" must never leave the robot without an answer: the rest of the view follows.
-        extra = _check_and_rank(elsewhere, depth_m, intrinsics, options, gripper)
+        extra = _check_and_rank(elsewhere, cloud, depth_m, intrinsics, options, gripper)
         if len(extra):
             merged = Grasps.concatenate([kept, extra])
             priority = merged[np.arange(len(merged))]
@@ -173,8 +161,56 @@ def postprocess(
     return kept
 
 
+def _prefilter(
+    candidates: Grasps, source_intrinsics: CameraIntrinsics, options: DetectOptions, width_margin: float
+) -> np.ndarray:
+    """Indices of the candidates that pass the finite, width, score, ROI and mask filters, in order.
+
+    One index for all of them, so the candidates are copied once; each filter sees only the rows that
+    passed the ones before (a non-finite translation is never projected).
+    """
+    t = candidates.translations
+    index = np.flatnonzero(np.isfinite(t).all(1) & np.isfinite(candidates.scores) & (t[:, 2] > 0))
+    index = index[candidates.widths[index] - width_margin <= options.max_width + WIDTH_SLACK]
+    if options.min_score > 0:
+        index = index[candidates.scores[index] >= options.min_score]
+    masks = (options.workspace_mask, options.object_mask)
+    if len(index) and (options.roi is not None or any(mask is not None for mask in masks)):
+        k = source_intrinsics
+        uv = project_points(t[index], k.fx, k.fy, k.cx, k.cy)
+        keep = np.ones(len(index), dtype=bool)
+        if options.roi is not None:
+            u0, v0, u1, v1 = options.roi
+            keep &= (uv[:, 0] >= u0) & (uv[:, 0] <= u1) & (uv[:, 1] >= v0) & (uv[:, 1] <= v1)
+        for mask in masks:
+            if mask is not None:
+                keep &= _pixel_mask_keep(uv, mask)
+        index = index[keep]
+    return index
+
+
+class _ObservedCloud:
+    """The frame's observed cloud, back-projected on first use and shared by both checked parts."""
+
+    def __init__(self, depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> None:
+        self._depth_m = depth_m
+        self._intrinsics = intrinsics
+        self._points: np.ndarray | None = None
+
+    def points(self) -> np.ndarray:
+        """(P, 3) :func:`observed_cloud` of the frame."""
+        if self._points is None:
+            self._points = observed_cloud(self._depth_m, self._intrinsics)
+        return self._points
+
+
 def _check_and_rank(
-    g: Grasps, depth_m: np.ndarray, intrinsics: CameraIntrinsics, options: DetectOptions, gripper: GripperGeometry
+    g: Grasps,
+    cloud: _ObservedCloud,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    options: DetectOptions,
+    gripper: GripperGeometry,
 ) -> Grasps:
     """Collision/empty check of the best candidates, optional geometric ranking, NMS and top-k."""
     # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
@@ -183,9 +219,8 @@ def _check_and_rank(
     if len(g) > limit:
         g = g[np.argsort(-g.scores, kind="stable")[:limit]]
     if len(g) and options.collision_check:
-        cloud = observed_cloud(depth_m, intrinsics)
         result = grasp_collisions(
-            cloud,
+            cloud.points(),
             g,
             gripper,
             empty_threshold=EMPTY_THRESHOLD,
@@ -195,8 +230,7 @@ def _check_and_rank(
         g = g[result.valid]
     if len(g) and options.rank == "geometry":
         g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
-    g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
-    return g[: options.max_grasps]
+    return g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)[: options.max_grasps]]
 
 
 def split_workspace(
