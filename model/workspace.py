@@ -330,9 +330,11 @@ def _standing(work: _WorkMap, plane: SupportPlane) -> np.ndarray:
     count, labels = cv2.connectedComponents((above & ~edge).astype(np.uint8), connectivity=4)
     if count < 2:
         return np.zeros(depth.shape, dtype=bool)
-    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth.
-    pixel_area = depth * depth / np.float32(k.fx * k.fy)
-    area = np.bincount(labels.ravel(), weights=pixel_area.ravel(), minlength=count)
+    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth. Only labelled pixels
+    # count (label 0 is no thing); each label's sum runs over its pixels in the same order either way.
+    labelled = np.flatnonzero(labels)
+    z = depth.ravel()[labelled]
+    area = np.bincount(labels.ravel()[labelled], weights=z * z / np.float32(k.fx * k.fy), minlength=count)
     standing = area >= MIN_THING_AREA_M2
     standing[0] = False
     b = BORDER_PX
