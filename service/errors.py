@@ -5,6 +5,7 @@ ServiceError
 ├── PayloadTooLarge(limit)       → REST 413 · gRPC RESOURCE_EXHAUSTED
 ├── Overloaded(retry_after_s)    → REST 503 + Retry-After · gRPC RESOURCE_EXHAUSTED + retry-after
 ├── DeadlineExceeded             → REST 504 · gRPC DEADLINE_EXCEEDED
+├── NotFound(field, reason)      → REST 404 · gRPC NOT_FOUND (a named resource: a shared-memory region)
 └── NotReady                     → REST 503 · gRPC UNAVAILABLE (warming up or draining)
 """
 
@@ -50,3 +51,12 @@ class DeadlineExceeded(ServiceError):
 
 class NotReady(ServiceError):
     """The server is warming up or draining and takes no new work."""
+
+
+class NotFound(ServiceError):
+    """A lifecycle call names something that does not exist (``field`` names the part: e.g. ``"name"``)."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        super().__init__(f"{field}: {reason}")
+        self.field = field
+        self.reason = reason

@@ -28,13 +28,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from service.errors import InvalidInput
+from service.errors import InvalidInput, NotFound
 
 if TYPE_CHECKING:
     from service.frames import RawFrame
 
 SHM_DIR = Path("/dev/shm")
-NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,199}$")
+NAME_REGEX = r"^/?[A-Za-z0-9][A-Za-z0-9_.-]{0,199}$"  # shm_open's "/name" or multiprocessing's "name"
+NAME_PATTERN = re.compile(NAME_REGEX)
 DEFAULT_MAX_REGIONS = 64
 DEFAULT_MAX_REGION_BYTES = 1 << 30
 DEPTH_ITEMSIZE = {"uint16": 2, "float32": 4}
@@ -118,7 +119,8 @@ class SharedMemoryRegistry:
         """Map ``byte_size`` bytes of region ``name`` (registering a name again re-maps it).
 
         Raises:
-            InvalidInput: disabled, bad name or size, no such region, not a regular file of this user.
+            InvalidInput: disabled, bad name or size, not a regular file of this user.
+            NotFound: no region of that name exists.
         """
         self._check_enabled("name")
         name = self._check_name(name)
@@ -150,13 +152,14 @@ class SharedMemoryRegistry:
         """Forget region ``name`` (in-flight requests keep their views until they finish).
 
         Raises:
-            InvalidInput: disabled, or no region of that name is registered.
+            InvalidInput: disabled.
+            NotFound: no region of that name is registered.
         """
         self._check_enabled("name")
         with self._lock:
             region = self._regions.pop(name, None)
         if region is None:
-            raise InvalidInput("name", f"no shared-memory region {name!r} is registered")
+            raise NotFound("name", f"no shared-memory region {name!r} is registered")
         region.close()
         return RegionStatus(region.name, region.byte_size, region.requests)
 
@@ -164,14 +167,14 @@ class SharedMemoryRegistry:
         """The registered regions, or the one named.
 
         Raises:
-            InvalidInput: ``name`` is given but not registered.
+            NotFound: ``name`` is given but not registered.
         """
         with self._lock:
             regions = list(self._regions.values())
         if name:
             regions = [r for r in regions if r.name == name]
             if not regions:
-                raise InvalidInput("name", f"no shared-memory region {name!r} is registered")
+                raise NotFound("name", f"no shared-memory region {name!r} is registered")
         return [RegionStatus(r.name, r.byte_size, r.requests) for r in regions]
 
     def close(self) -> None:
@@ -226,16 +229,15 @@ class SharedMemoryRegistry:
 
     @staticmethod
     def _check_name(name: str) -> str:
-        name = name[1:] if name.startswith("/") else name  # shm_open spells it "/name"
         if not NAME_PATTERN.match(name):
             raise InvalidInput("name", "must be a POSIX shared-memory name: letters, digits, '_', '.', '-' (1-200)")
-        return name
+        return name.removeprefix("/")
 
     def _open(self, name: str) -> int:
         try:
             return os.open(self.directory / name, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
         except FileNotFoundError:
-            raise InvalidInput("name", f"no shared-memory region {name!r} exists on this host") from None
+            raise NotFound("name", f"no shared-memory region {name!r} exists on this host") from None
         except OSError as err:  # ELOOP (a symlink), EACCES ...
             raise InvalidInput("name", f"cannot open shared-memory region {name!r}: {err.strerror}") from None
 

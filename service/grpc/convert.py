@@ -11,7 +11,15 @@ from google.protobuf import json_format, struct_pb2
 
 from service.config import ServiceSettings
 from service.core import DetectOutcome
-from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
+from service.errors import (
+    DeadlineExceeded,
+    InvalidInput,
+    NotFound,
+    NotReady,
+    Overloaded,
+    PayloadTooLarge,
+    ServiceError,
+)
 from service.frames import RawFrame
 from service.shared_memory import RegionStatus, SharedMemoryRef
 
@@ -178,6 +186,8 @@ def status_for(exc: ServiceError) -> tuple[grpc.StatusCode, str, tuple[tuple[str
         return grpc.StatusCode.RESOURCE_EXHAUSTED, exc.message, ((RETRY_AFTER_KEY, str(exc.retry_after_s)),)
     if isinstance(exc, DeadlineExceeded):
         return grpc.StatusCode.DEADLINE_EXCEEDED, exc.message, ()
+    if isinstance(exc, NotFound):
+        return grpc.StatusCode.NOT_FOUND, exc.message, ((FIELD_KEY, exc.field),)
     if isinstance(exc, NotReady):
         return grpc.StatusCode.UNAVAILABLE, exc.message, ((RETRY_AFTER_KEY, "1"),)
     return grpc.StatusCode.INTERNAL, exc.message, ()

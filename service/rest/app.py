@@ -17,7 +17,15 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from e3grasp import __version__
 from service.core import GraspService
-from service.errors import DeadlineExceeded, InvalidInput, NotReady, Overloaded, PayloadTooLarge, ServiceError
+from service.errors import (
+    DeadlineExceeded,
+    InvalidInput,
+    NotFound,
+    NotReady,
+    Overloaded,
+    PayloadTooLarge,
+    ServiceError,
+)
 from service.rest.disconnect import CancelOnDisconnectMiddleware
 from service.rest.routes import demo, detect, health, info, metrics, overlay, shared_memory
 from service.security import install_api_key
@@ -30,6 +38,7 @@ _STATUS: list[tuple[type[ServiceError], int, str]] = [
     (Overloaded, 503, "overloaded"),
     (DeadlineExceeded, 504, "deadline_exceeded"),
     (NotReady, 503, "not_ready"),
+    (NotFound, 404, "not_found"),
 ]
 
 

@@ -101,14 +101,6 @@ class FrameJSON(FrameMeta):
     depth_shm: SharedMemoryRefIn | None = Field(None, description="the depth in shared memory (as rgb_shm)")
 
 
-class SharedMemoryRegisterIn(BaseModel):
-    """``POST /v1/shared-memory/{name}/register``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    byte_size: int = Field(..., ge=1, description="bytes to map from the start of the region (at most its size)")
-
-
 class SharedMemoryRegionOut(BaseModel):
     name: str
     byte_size: int = Field(description="bytes mapped")

@@ -222,7 +222,7 @@ def shm_region(load_server) -> Iterator[tuple[str, int]]:  # noqa: ANN001
     memory.buf[: rgb.nbytes] = rgb.tobytes()
     memory.buf[rgb.nbytes : memory.size] = depth.tobytes()
     name = memory.name.lstrip("/")
-    registered = httpx.post(f"{load_server.url}/v1/shared-memory/{name}/register", json={"byte_size": memory.size})
+    registered = httpx.post(f"{load_server.url}/v1/shared-memory/{name}/register", params={"byte_size": memory.size})
     assert registered.status_code == 200, registered.text
     yield name, memory.size
     memory.close()

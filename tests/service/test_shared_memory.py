@@ -39,7 +39,7 @@ def _name(memory: shared_memory.SharedMemory) -> str:
 
 
 def _register(url: str, name: str, byte_size: int) -> httpx.Response:
-    return httpx.post(f"{url}/v1/shared-memory/{name}/register", json={"byte_size": byte_size}, timeout=10)
+    return httpx.post(f"{url}/v1/shared-memory/{name}/register", params={"byte_size": byte_size}, timeout=10)
 
 
 def _shm_body(scene, name: str, **changes) -> dict:
@@ -139,7 +139,7 @@ def test_grpc_bad_references_are_invalid_argument_naming_the_field(server: Serve
             assert dict(err.value.trailing_metadata())["e3grasp-field"] == field
         with pytest.raises(grpc.RpcError) as err:
             stub.UnregisterSharedMemory(pb.UnregisterSharedMemoryRequest(name="never_registered"), timeout=10)
-        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert err.value.code() == grpc.StatusCode.NOT_FOUND
 
 
 def test_a_region_removed_after_registering_is_refused_clearly(server: Served, scene, region):
@@ -153,7 +153,8 @@ def test_a_region_removed_after_registering_is_refused_clearly(server: Served, s
 
 
 def test_register_refuses_what_is_not_this_users_region(server: Served, tmp_path, region):
-    assert _register(server.url, "e3grasp_does_not_exist", 100).json()["error"]["field"] == "name"
+    missing = _register(server.url, "e3grasp_does_not_exist", 100)
+    assert missing.status_code == 404 and missing.json()["error"]["field"] == "name"
     assert _register(server.url, _name(region), region.size + 1).json()["error"]["field"] == "byte_size"
     for bad in ("..", "a%2Fb", ".hidden"):
         assert 400 <= _register(server.url, bad, 100).status_code < 500

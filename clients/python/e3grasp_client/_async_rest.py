@@ -50,7 +50,7 @@ class AsyncGraspClient(RestClientCommon[httpx.AsyncClient], AsyncBaseGraspClient
     async def _aregister_region(self, name: str, byte_size: int) -> None:
         path = SHM_PATH.format(name=name, action="register")
         with transport_errors(f"POST {path}", self.url):
-            raise_for_response(await self._http.post(path, json={"byte_size": byte_size}))
+            raise_for_response(await self._http.post(path, params={"byte_size": byte_size}))
 
     async def _aunregister_region(self, name: str) -> None:
         path = SHM_PATH.format(name=name, action="unregister")

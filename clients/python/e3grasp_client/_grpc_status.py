@@ -1,9 +1,9 @@
 """The gRPC error mapping: a status (unary call) or a stream's in-band ``Error`` → the client's error tree.
 
-INVALID_ARGUMENT → ``InvalidRequest`` (the ``e3grasp-field`` trailer names the field); RESOURCE_EXHAUSTED →
-``Overloaded`` (with ``retry-after``) or ``PayloadTooLarge``; DEADLINE_EXCEEDED → ``DeadlineExceeded``;
-UNAVAILABLE and server-side CANCELLED → ``ServerUnavailable``; anything else → ``ServerError``. The REST
-twin is ``_http_status.py``.
+INVALID_ARGUMENT and NOT_FOUND → ``InvalidRequest`` (the ``e3grasp-field`` trailer names the field);
+RESOURCE_EXHAUSTED → ``Overloaded`` (with ``retry-after``) or ``PayloadTooLarge``; DEADLINE_EXCEEDED →
+``DeadlineExceeded``; UNAVAILABLE and server-side CANCELLED → ``ServerUnavailable``; anything else →
+``ServerError``. The REST twin is ``_http_status.py``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def error_from_rpc(err: grpc.RpcError) -> E3GraspError:
     """Map a gRPC error to the client's error tree."""
     code, details = err.code(), err.details() or ""
     meta = _metadata(err)
-    if code == grpc.StatusCode.INVALID_ARGUMENT:
+    if code in (grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.NOT_FOUND):
         return InvalidRequest(details, meta.get("e3grasp-field") or details.split(":")[0] or None)
     if code == grpc.StatusCode.RESOURCE_EXHAUSTED:
         if "retry-after" in meta:

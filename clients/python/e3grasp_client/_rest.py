@@ -151,7 +151,7 @@ class GraspClient(RestClientCommon[httpx.Client], BaseGraspClient):
     def _register_region(self, name: str, byte_size: int) -> None:
         path = SHM_PATH.format(name=name, action="register")
         with transport_errors(f"POST {path}", self.url):
-            raise_for_response(self._http.post(path, json={"byte_size": byte_size}))
+            raise_for_response(self._http.post(path, params={"byte_size": byte_size}))
 
     def _unregister_region(self, name: str) -> None:
         path = SHM_PATH.format(name=name, action="unregister")
