@@ -164,6 +164,24 @@ def _validated_points(points: np.ndarray) -> np.ndarray:
     return pts[finite.all(axis=1)]
 
 
+def _finite_columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(3, P) coordinate rows of the finite points (:func:`_validated_points`), their minimum and maximum.
+
+    The common case needs no finiteness pass: min and max propagate NaN and show ±inf, so finite
+    extremes mean every point is finite.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim == 2 and pts.shape[1] == 3 and len(pts):
+        columns = np.ascontiguousarray(pts.T)
+        low, high = columns.min(axis=1), columns.max(axis=1)
+        if np.isfinite(low).all() and np.isfinite(high).all():
+            return columns, low, high
+    columns = np.ascontiguousarray(_validated_points(pts).T)
+    if columns.shape[1] == 0:
+        return columns, np.zeros(3), np.zeros(3)
+    return columns, columns.min(axis=1), columns.max(axis=1)
+
+
 def _validated_grasps(grasps: Grasps) -> None:
     if not isinstance(grasps, Grasps):
         raise TypeError(f"grasps must be e3grasp_client.grasps.Grasps, got {type(grasps).__name__}")
@@ -179,7 +197,8 @@ def _validated_grasps(grasps: Grasps) -> None:
 
 # The batched check sorts the cloud into columns of this many voxels (or of _COLUMN metres without voxels)
 # along two axes; each grasp reads one slice per column its box touches.
-_COLUMN_VOXELS = 4
+_COLUMN_SHIFT = 2
+_COLUMN_VOXELS = 1 << _COLUMN_SHIFT
 _COLUMN = 0.02
 _GROW = 1e-6
 
@@ -288,19 +307,22 @@ def _cropped_centroids(
     col_a, col_c, _, _, touched = slices
     # The largest cell is the maximum's: (x − origin) / voxel_size is monotone in x, so no pass over the cells.
     dims = (spread / voxel_size).astype(np.int64) + 1
+    n_a, n_b = int(dims[a] - 1) // _COLUMN_VOXELS + 1, int(dims[b] - 1) // _COLUMN_VOXELS + 1
+    # Cells and column numbers in int32 where they fit (the same integers, half the memory traffic).
+    small = np.int32 if max(int(dims.max()), n_a * n_b) < 2**31 else np.int64
     # Coordinates are >= origin (the points' minimum), so truncation is floor.
-    cell_a = ((columns[a] - origin[a]) / voxel_size).astype(np.int64)
-    cell_b = ((columns[b] - origin[b]) / voxel_size).astype(np.int64)
-    n_b = int(dims[b] - 1) // _COLUMN_VOXELS + 1
-    column = (cell_a // _COLUMN_VOXELS) * n_b + cell_b // _COLUMN_VOXELS
-    marks = _touched_columns(col_a, col_c, touched, (int(dims[a] - 1) // _COLUMN_VOXELS + 1, n_b))
+    cell_a = ((columns[a] - origin[a]) / voxel_size).astype(small)
+    cell_b = ((columns[b] - origin[b]) / voxel_size).astype(small)
+    column = (cell_a >> _COLUMN_SHIFT) * small(n_b) + (cell_b >> _COLUMN_SHIFT)  # cells >= 0: shift is // 4
+    marks = _touched_columns(col_a, col_c, touched, (n_a, n_b))
     kept = np.flatnonzero(marks.ravel()[column])
     if len(kept) == 0:
         return None
     cropped = columns[:, kept]
     cell_s = ((cropped[s] - origin[s]) / voxel_size).astype(np.int64)
-    inner = (cell_a[kept] % _COLUMN_VOXELS) * _COLUMN_VOXELS + cell_b[kept] % _COLUMN_VOXELS
-    keys = (column[kept] * dims[s] + cell_s) * (_COLUMN_VOXELS * _COLUMN_VOXELS) + inner
+    mask = _COLUMN_VOXELS - 1
+    inner = ((cell_a[kept] & mask) << _COLUMN_SHIFT) + (cell_b[kept] & mask)
+    keys = (column[kept].astype(np.int64) * dims[s] + cell_s) * (_COLUMN_VOXELS * _COLUMN_VOXELS) + inner
     return _means_by_key(cropped, keys)
 
 
@@ -342,19 +364,17 @@ def grasp_collisions(
         >>> bool(r.colliding[0]), bool(r.empty[0])
         (False, True)
     """
-    pts = _validated_points(points)
+    columns, origin, top = _finite_columns(points)
     _validated_grasps(grasps)
     if voxel_size is not None and not voxel_size > 0:
         raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
     n = len(grasps)
     zeros = np.zeros(n, dtype=np.int64)
-    if n == 0 or len(pts) == 0:
+    if n == 0 or columns.shape[1] == 0:
         return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
 
     boxes = _gripper_boxes(grasps, geometry)
-    columns = np.ascontiguousarray(pts.T)
-    origin = columns.min(axis=1)
-    spread = columns.max(axis=1) - origin
+    spread = top - origin
     a, b, c = (int(k) for k in np.argsort(-spread))
     axes = (a, c, b)  # columns over the two widest axes, sorted along the narrowest inside a column
     if voxel_size is not None:
