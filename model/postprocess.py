@@ -139,12 +139,14 @@ def postprocess(
     """
     g = candidates[_prefilter(candidates, source_intrinsics, options, width_margin)]
     g.widths = np.clip(g.widths, options.min_width, options.max_width)
-    g, elsewhere = split_workspace(g, depth_m, intrinsics, options, warnings)
+    g, on_surface = _workspace_split(g, depth_m, intrinsics, options, warnings)
     cloud = _ObservedCloud(depth_m, intrinsics)
-    kept = _check_and_rank(g, cloud, depth_m, intrinsics, options, gripper)
+    inside = np.arange(len(g)) if on_surface is None else np.flatnonzero(on_surface)
+    elsewhere = np.zeros(0, dtype=np.int64) if on_surface is None else np.flatnonzero(~on_surface)
+    kept = _check_and_rank(g, inside, cloud, depth_m, intrinsics, options, gripper)
     if len(elsewhere) and len(kept) < min(MIN_AUTO_GRASPS, options.max_grasps):
         # workspace="auto" must never leave the robot without an answer: the rest of the view follows.
-        extra = _check_and_rank(elsewhere, cloud, depth_m, intrinsics, options, gripper)
+        extra = _check_and_rank(g, elsewhere, cloud, depth_m, intrinsics, options, gripper)
         if len(extra):
             merged = Grasps.concatenate([kept, extra])
             priority = merged[np.arange(len(merged))]
@@ -206,18 +208,20 @@ class _ObservedCloud:
 
 def _check_and_rank(
     g: Grasps,
+    index: np.ndarray,
     cloud: _ObservedCloud,
     depth_m: np.ndarray,
     intrinsics: CameraIntrinsics,
     options: DetectOptions,
     gripper: GripperGeometry,
 ) -> Grasps:
-    """Collision/empty check of the best candidates, optional geometric ranking, NMS and top-k."""
+    """Collision/empty check of the best of ``g[index]``, optional geometric ranking, NMS and top-k."""
     # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
     # only the best candidates, enough to fill max_grasps several times over after NMS.
     limit = max(CANDIDATES_PER_RESULT * options.max_grasps, MIN_CANDIDATES)
-    if len(g) > limit:
-        g = g[np.argsort(-g.scores, kind="stable")[:limit]]
+    if len(index) > limit:
+        index = index[np.argsort(-g.scores[index], kind="stable")[:limit]]
+    g = g[index]
     if len(g) and options.collision_check:
         result = grasp_collisions(
             cloud.points(),
@@ -254,6 +258,20 @@ def split_workspace(
         unless ``auto`` found a support plane). The box is a hard limit; ``auto`` is a heuristic, so its
         rejects are what the caller falls back on (:data:`model.workspace.MIN_AUTO_GRASPS`).
     """
+    g, on_surface = _workspace_split(grasps, depth_m, intrinsics, options, warnings)
+    if on_surface is None:
+        return g, g[np.zeros(len(g), dtype=bool)]
+    return g[on_surface], g[~on_surface]
+
+
+def _workspace_split(
+    grasps: Grasps,
+    depth_m: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    options: DetectOptions,
+    warnings: list[str] | None,
+) -> tuple[Grasps, np.ndarray | None]:
+    """:func:`split_workspace` as (the grasps inside the box, ``auto``'s keep mask over them or None)."""
     g = grasps
     if len(g) and options.workspace_box is not None:
         to_box = options.extrinsics if options.workspace_box_frame == "base" else None
@@ -264,9 +282,8 @@ def split_workspace(
             if warnings is not None:
                 warnings.append("workspace auto: no dominant support plane found; no grasp was dropped")
         else:
-            keep = workspace.keep(g)
-            return g[keep], g[~keep]
-    return g, g[np.zeros(len(g), dtype=bool)]
+            return g, workspace.keep(g)
+    return g, None
 
 
 def apply_workspace(
