@@ -142,7 +142,7 @@ def _means_by_key(columns: np.ndarray, keys: np.ndarray) -> np.ndarray:
     # A stable argsort instead of np.unique: clouds from depth images come in long sorted runs, which
     # timsort merges faster than np.unique's quicksort; same voxels, same order, same sums.
     order = np.argsort(keys, kind="stable")
-    sorted_keys = keys[order]
+    sorted_keys = np.take(keys, order)
     group = np.empty(len(keys), dtype=np.int64)
     group[0] = 0
     np.cumsum(sorted_keys[1:] != sorted_keys[:-1], out=group[1:])
@@ -315,14 +315,15 @@ def _cropped_centroids(
     cell_b = ((columns[b] - origin[b]) / voxel_size).astype(small)
     column = (cell_a >> _COLUMN_SHIFT) * small(n_b) + (cell_b >> _COLUMN_SHIFT)  # cells >= 0: shift is // 4
     marks = _touched_columns(col_a, col_c, touched, (n_a, n_b))
-    kept = np.flatnonzero(marks.ravel()[column])
+    # np.take, not fancy indexing, for the gathers over the cloud: the same elements, 2-3x faster here.
+    kept = np.flatnonzero(np.take(marks.ravel(), column))
     if len(kept) == 0:
         return None
-    cropped = columns[:, kept]
+    cropped = np.take(columns, kept, axis=1)
     cell_s = ((cropped[s] - origin[s]) / voxel_size).astype(np.int64)
     mask = _COLUMN_VOXELS - 1
-    inner = ((cell_a[kept] & mask) << _COLUMN_SHIFT) + (cell_b[kept] & mask)
-    keys = (column[kept].astype(np.int64) * dims[s] + cell_s) * (_COLUMN_VOXELS * _COLUMN_VOXELS) + inner
+    inner = ((np.take(cell_a, kept) & mask) << _COLUMN_SHIFT) + (np.take(cell_b, kept) & mask)
+    keys = (np.take(column, kept).astype(np.int64) * dims[s] + cell_s) * (_COLUMN_VOXELS * _COLUMN_VOXELS) + inner
     return _means_by_key(cropped, keys)
 
 
@@ -396,7 +397,7 @@ def grasp_collisions(
     key = (index_a * n_c + index_c) * stride + (columns[c] - origin[c])
     order = np.argsort(key, kind="stable")
     key = key[order]
-    sorted_pts = np.ascontiguousarray(columns[:, order].T)
+    sorted_pts = np.ascontiguousarray(np.take(columns, order, axis=1).T)
     which = np.nonzero(touched)  # grasp-major, so the pairs below come grouped by grasp
     base = (col_a[which[0], which[1]] * n_c + col_c[which[0], which[2]]) * stride
     starts = np.searchsorted(key, base + np.clip(lo[which] - origin[c], 0.0, stride - 0.5), side="left")
@@ -411,19 +412,20 @@ def grasp_collisions(
     grasp = np.repeat(np.arange(n, dtype=np.int64), per_grasp)
 
     rotations = boxes.rotations
-    offsets = sorted_pts[index] - np.repeat(np.asarray(grasps.translations, dtype=np.float64), per_grasp, axis=0)
+    translations = np.asarray(grasps.translations, dtype=np.float64)
+    offsets = np.take(sorted_pts, index, axis=0) - np.repeat(translations, per_grasp, axis=0)
     # Every box lies in the thin slab |z_g| < height / 2: test that first, then transform the rest.
     in_slab = (
         np.abs(np.einsum("pk,pk->p", offsets, np.repeat(rotations[:, :, 2], per_grasp, axis=0))) < geometry.height / 2
     )
     offsets, grasp = offsets[in_slab], grasp[in_slab]
-    x = np.einsum("pk,pk->p", offsets, np.ascontiguousarray(rotations[:, :, 0])[grasp])
-    abs_y = np.abs(np.einsum("pk,pk->p", offsets, np.ascontiguousarray(rotations[:, :, 1])[grasp]))
-    half_w = np.asarray(grasps.widths, dtype=np.float64)[grasp] / 2
+    x = np.einsum("pk,pk->p", offsets, np.take(rotations[:, :, 0], grasp, axis=0))
+    abs_y = np.abs(np.einsum("pk,pk->p", offsets, np.take(rotations[:, :, 1], grasp, axis=0)))
+    half_w = np.take(np.asarray(grasps.widths, dtype=np.float64), grasp) / 2
     x_palm = -geometry.palm_depth
     x_tail = x_palm - geometry.palm_thickness - geometry.approach_distance
     outer = abs_y < half_w + geometry.finger_width
-    along_fingers = (x > x_palm) & (x < np.asarray(grasps.depths, dtype=np.float64)[grasp])
+    along_fingers = (x > x_palm) & (x < np.take(np.asarray(grasps.depths, dtype=np.float64), grasp))
     fingers = outer & along_fingers & (abs_y > half_w)
     behind = outer & (x > x_tail) & (x < x_palm)  # palm (x_back, x_palm) and approach corridor (x_tail, x_back]
     colliding = np.bincount(grasp[fingers | behind], minlength=n).astype(np.int64)

@@ -333,14 +333,14 @@ def _standing(work: _WorkMap, plane: SupportPlane) -> np.ndarray:
     # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth. Only labelled pixels
     # count (label 0 is no thing); each label's sum runs over its pixels in the same order either way.
     labelled = np.flatnonzero(labels)
-    z = depth.ravel()[labelled]
-    area = np.bincount(labels.ravel()[labelled], weights=z * z / np.float32(k.fx * k.fy), minlength=count)
+    z = np.take(depth.ravel(), labelled)
+    area = np.bincount(np.take(labels.ravel(), labelled), weights=z * z / np.float32(k.fx * k.fy), minlength=count)
     standing = area >= MIN_THING_AREA_M2
     standing[0] = False
     b = BORDER_PX
     rim = np.concatenate([labels[:b].ravel(), labels[-b:].ravel(), labels[:, :b].ravel(), labels[:, -b:].ravel()])
     standing[rim] = False  # a thing that leaves the image does not stand on the surface within its extent
-    things = standing[labels]
+    things = np.take(standing, labels)  # standing[labels], without fancy indexing's overhead
     size = 2 * THING_DILATE_PX + 1
     return cv2.dilate(things.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
 
