@@ -275,14 +275,27 @@ def _column_slices(
     return col_a, col_c, lo, hi, touched
 
 
+def _touched_entries(
+    col_a: np.ndarray, col_c: np.ndarray, touched: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(flat index into ``touched``, grasp, column along a, column along c) of each touched entry, grasp-major.
+
+    Flat indices and ``np.take`` instead of ``np.nonzero`` and tuple indexing: the same entries in the
+    same (C) order, several times cheaper.
+    """
+    _, ka, kc = touched.shape
+    flat = np.flatnonzero(touched)
+    grasp, rest = np.divmod(flat, ka * kc)
+    offset_a, offset_c = np.divmod(rest, kc)
+    return flat, grasp, np.take(col_a, grasp * ka + offset_a), np.take(col_c, grasp * kc + offset_c)
+
+
 def _touched_columns(col_a: np.ndarray, col_c: np.ndarray, touched: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """(shape) bool map of the columns any box touches."""
     marks = np.zeros(shape, dtype=bool)
-    n, ka, kc = touched.shape
-    ia = np.broadcast_to(col_a[:, :, None], (n, ka, kc))[touched]
-    ic = np.broadcast_to(col_c[:, None, :], (n, ka, kc))[touched]
+    _, _, ia, ic = _touched_entries(col_a, col_c, touched)
     inside = (ia >= 0) & (ia < shape[0]) & (ic >= 0) & (ic < shape[1])
-    marks[ia[inside], ic[inside]] = True
+    marks.ravel()[np.compress(inside, ia * shape[1] + ic)] = True
     return marks
 
 
@@ -396,14 +409,14 @@ def grasp_collisions(
     stride = float(spread[c] + 1.0)
     key = (index_a * n_c + index_c) * stride + (columns[c] - origin[c])
     order = np.argsort(key, kind="stable")
-    key = key[order]
+    key = np.take(key, order)
     sorted_pts = np.ascontiguousarray(np.take(columns, order, axis=1).T)
-    which = np.nonzero(touched)  # grasp-major, so the pairs below come grouped by grasp
-    base = (col_a[which[0], which[1]] * n_c + col_c[which[0], which[2]]) * stride
-    starts = np.searchsorted(key, base + np.clip(lo[which] - origin[c], 0.0, stride - 0.5), side="left")
-    stops = np.searchsorted(key, base + np.clip(hi[which] - origin[c], -0.5, stride - 0.5), side="right")
+    flat, which, which_a, which_c = _touched_entries(col_a, col_c, touched)  # grasp-major: pairs grouped by grasp
+    base = (which_a * n_c + which_c) * stride
+    starts = np.searchsorted(key, base + np.clip(np.take(lo, flat) - origin[c], 0.0, stride - 0.5), side="left")
+    stops = np.searchsorted(key, base + np.clip(np.take(hi, flat) - origin[c], -0.5, stride - 0.5), side="right")
     lengths = np.maximum(stops - starts, 0)
-    per_grasp = np.bincount(which[0], weights=lengths, minlength=n).astype(np.int64)
+    per_grasp = np.bincount(which, weights=lengths, minlength=n).astype(np.int64)
     total = int(per_grasp.sum())
     if total == 0:
         return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
@@ -418,7 +431,8 @@ def grasp_collisions(
     in_slab = (
         np.abs(np.einsum("pk,pk->p", offsets, np.repeat(rotations[:, :, 2], per_grasp, axis=0))) < geometry.height / 2
     )
-    offsets, grasp = offsets[in_slab], grasp[in_slab]
+    # np.compress, not boolean indexing, here and below: the same rows, several times cheaper.
+    offsets, grasp = np.compress(in_slab, offsets, axis=0), np.compress(in_slab, grasp)
     x = np.einsum("pk,pk->p", offsets, np.take(rotations[:, :, 0], grasp, axis=0))
     abs_y = np.abs(np.einsum("pk,pk->p", offsets, np.take(rotations[:, :, 1], grasp, axis=0)))
     half_w = np.take(np.asarray(grasps.widths, dtype=np.float64), grasp) / 2
@@ -428,6 +442,6 @@ def grasp_collisions(
     along_fingers = (x > x_palm) & (x < np.take(np.asarray(grasps.depths, dtype=np.float64), grasp))
     fingers = outer & along_fingers & (abs_y > half_w)
     behind = outer & (x > x_tail) & (x < x_palm)  # palm (x_back, x_palm) and approach corridor (x_tail, x_back]
-    colliding = np.bincount(grasp[fingers | behind], minlength=n).astype(np.int64)
-    between = np.bincount(grasp[along_fingers & (abs_y <= half_w)], minlength=n).astype(np.int64)
+    colliding = np.bincount(np.compress(fingers | behind, grasp), minlength=n).astype(np.int64)
+    between = np.bincount(np.compress(along_fingers & (abs_y <= half_w), grasp), minlength=n).astype(np.int64)
     return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)
