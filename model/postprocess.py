@@ -94,6 +94,11 @@ def observed_cloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: in
     ray_u = (np.arange(w, dtype=np.float64) - k.cx) / k.fx
     ray_v = (np.arange(h, dtype=np.float64) - k.cy) / k.fy
     columns = np.empty((3, int(np.count_nonzero(valid))))
+    if columns.shape[1] == h * w:  # every pixel valid: the same products, straight into the rows
+        np.multiply(ray_u[None, :], z, out=columns[0].reshape(h, w))
+        np.multiply(ray_v[:, None], z, out=columns[1].reshape(h, w))
+        columns[2] = z.ravel()
+        return columns.T
     columns[0] = (ray_u[None, :] * z)[valid]
     columns[1] = (ray_v[:, None] * z)[valid]
     columns[2] = z[valid]
