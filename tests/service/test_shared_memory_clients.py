@@ -56,9 +56,10 @@ def test_async_clients_share_memory_under_concurrency(server: Served, scene):
     rgb, depth, k = scene
 
     async def run() -> tuple[list, list, str | None, str | None]:
-        async with AsyncGraspClient(server.url, shared_memory=True) as rest, AsyncGraspGrpcClient(
-            server.target, shared_memory=True
-        ) as grpc_client:
+        async with (
+            AsyncGraspClient(server.url, shared_memory=True) as rest,
+            AsyncGraspGrpcClient(server.target, shared_memory=True) as grpc_client,
+        ):
             calls = [c.detect(rgb, depth, k, max_grasps=5) for c in (rest, grpc_client) for _ in range(12)]
             results = await asyncio.gather(*calls)
             names = rest._shm_pool.region_name, grpc_client._shm_pool.region_name
