@@ -138,6 +138,19 @@ def slow_server(_servers: dict[str, Served]) -> Served:
     return _servers["slow"].wait_ready()
 
 
+@pytest.fixture(scope="session")
+def plain_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
+    """A server with default settings (no ``--shared-memory``), started on first use.
+
+    The slow server is stopped by the SIGTERM drills, so tests of defaults that run later need their own.
+    """
+    served = launch(tmp_path_factory.mktemp("serve-plain") / "plain.log", "--max-batch-size", "1")
+    try:
+        yield served.wait_ready()
+    finally:
+        served.stop()
+
+
 def make_scene(height: int = 240, width: int = 320, seed: int = 0) -> tuple[np.ndarray, np.ndarray, dict]:
     """A synthetic tabletop: a table at 0.7 m with two boxes; (rgb, uint16 mm depth, intrinsics)."""
     rng = np.random.default_rng(seed)

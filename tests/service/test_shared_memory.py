@@ -178,10 +178,10 @@ def test_register_refuses_what_is_not_this_users_region(server: Served, tmp_path
             other.unlink()
 
 
-def test_disabled_unless_the_server_asks_for_it(slow_server: Served, scene, region):
-    response = _register(slow_server.url, _name(region), region.size)
+def test_disabled_unless_the_server_asks_for_it(plain_server: Served, scene, region):
+    response = _register(plain_server.url, _name(region), region.size)
     assert response.status_code == 422 and "--shared-memory" in response.json()["error"]["message"]
-    status = httpx.get(f"{slow_server.url}/v1/shared-memory", timeout=10).json()
+    status = httpx.get(f"{plain_server.url}/v1/shared-memory", timeout=10).json()
     assert status == {"enabled": False, "regions": []}
-    detect = httpx.post(f"{slow_server.url}/v1/grasps", json=_shm_body(scene, _name(region)), timeout=60)
+    detect = httpx.post(f"{plain_server.url}/v1/grasps", json=_shm_body(scene, _name(region)), timeout=60)
     assert detect.status_code == 422 and detect.json()["error"]["field"] == "rgb_shm"

@@ -73,10 +73,10 @@ def test_async_clients_share_memory_under_concurrency(server: Served, scene):
     assert rest_name and grpc_name and {rest_name, grpc_name}.isdisjoint(_ours() | set(_registered(server)))
 
 
-def test_a_server_without_shared_memory_refuses_clearly_and_nothing_leaks(slow_server: Served, scene):
+def test_a_server_without_shared_memory_refuses_clearly_and_nothing_leaks(plain_server: Served, scene):
     rgb, depth, k = scene
     before = _ours()
-    with GraspGrpcClient(slow_server.target, shared_memory=True) as client:
+    with GraspGrpcClient(plain_server.target, shared_memory=True) as client:
         with pytest.raises(InvalidRequest, match="--shared-memory"):
             client.detect(rgb, depth, k)
     assert _ours() == before
