@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from service.codecs import DEPTH_DTYPES
 from service.errors import InvalidInput, NotFound
 
 if TYPE_CHECKING:
@@ -38,7 +39,6 @@ NAME_REGEX = r"^/?[A-Za-z0-9][A-Za-z0-9_.-]{0,199}$"  # shm_open's "/name" or mu
 NAME_PATTERN = re.compile(NAME_REGEX)
 DEFAULT_MAX_REGIONS = 64
 DEFAULT_MAX_REGION_BYTES = 1 << 30
-DEPTH_ITEMSIZE = {"uint16": 2, "float32": 4}
 DISABLED = "shared memory is disabled on this server (start it with --shared-memory)"
 
 
@@ -287,9 +287,12 @@ def resolve_frame(raw: RawFrame, registry: SharedMemoryRegistry) -> None:
             raise InvalidInput(f"{name}_encoding", f"must be raw for {field} (shared memory carries pixels)")
         if not (raw.height and raw.width):
             raise InvalidInput("height", f"height and width are required with {field}")
-        per_pixel = 3 if name == "rgb" else DEPTH_ITEMSIZE.get(raw.depth_dtype, 0)
-        if not per_pixel:
-            raise InvalidInput("depth_dtype", f"must be one of {sorted(DEPTH_ITEMSIZE)}, got {raw.depth_dtype!r}")
+        if name == "rgb":
+            per_pixel = 3
+        elif raw.depth_dtype in DEPTH_DTYPES:
+            per_pixel = DEPTH_DTYPES[raw.depth_dtype].itemsize
+        else:
+            raise InvalidInput("depth_dtype", f"must be one of {sorted(DEPTH_DTYPES)}, got {raw.depth_dtype!r}")
         expected = raw.height * raw.width * per_pixel
         if ref.byte_size != expected:
             raise InvalidInput(

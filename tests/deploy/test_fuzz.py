@@ -172,6 +172,19 @@ def stub(load_server) -> Iterator[pb_grpc.GraspDetectionStub]:  # noqa: ANN001
         yield pb_grpc.GraspDetectionStub(channel)
 
 
+def _detect_code(stub: pb_grpc.GraspDetectionStub, request: pb.DetectRequest) -> grpc.StatusCode:
+    """The status of one unary Detect, asserting it is no crash (and that refusals say why)."""
+    try:
+        stub.Detect(request, timeout=30)
+    except grpc.RpcError as err:
+        code = err.code()
+        assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
+        if code == grpc.StatusCode.INVALID_ARGUMENT:
+            assert err.details(), "INVALID_ARGUMENT without a message"
+        return code
+    return grpc.StatusCode.OK
+
+
 def _record(code: grpc.StatusCode) -> None:
     COUNTS["grpc"]["cases"] += 1
     COUNTS["grpc"][code.name] += 1
@@ -181,15 +194,7 @@ def test_grpc_detect_survives_arbitrary_messages(stub, load_server) -> None:  # 
     @settings(FUZZ_SETTINGS, max_examples=GRPC_EXAMPLES)
     @given(request=detect_requests())
     def check(request: pb.DetectRequest) -> None:
-        try:
-            stub.Detect(request, timeout=30)
-            code = grpc.StatusCode.OK
-        except grpc.RpcError as err:
-            code = err.code()
-            assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
-            if code == grpc.StatusCode.INVALID_ARGUMENT:
-                assert err.details(), "INVALID_ARGUMENT without a message"
-        _record(code)
+        _record(_detect_code(stub, request))
 
     check()
     assert soak.GraspGrpcClient(load_server.target).is_ready()
@@ -267,13 +272,7 @@ def test_shared_memory_references_never_crash(shm_region, load_server, stub) -> 
             height=height, width=width, intrinsics=pb.CameraIntrinsics(**k), depth_dtype=dtypes[dtype],
             rgb_shm=pb.SharedMemoryRef(**rgb), depth_shm=pb.SharedMemoryRef(**depth),
         )  # fmt: skip
-        try:
-            stub.Detect(request, timeout=30)
-            code = grpc.StatusCode.OK
-        except grpc.RpcError as err:
-            code = err.code()
-            assert code not in CRASH_CODES, f"{code.name}: {err.details()}"
-        COUNTS["shared_memory"][f"grpc {code.name}"] += 1
+        COUNTS["shared_memory"][f"grpc {_detect_code(stub, request).name}"] += 1
 
     check()
     assert COUNTS["shared_memory"]["rest 200"] + COUNTS["shared_memory"]["grpc OK"] > 0, "no valid reference tried"

@@ -179,11 +179,13 @@ class AsyncBaseGraspClient(DetectMethods[AwaitedResult]):
     def _unregister_region(self, name: str) -> None:
         asyncio.run_coroutine_threadsafe(self._aunregister_region(name), self._loop).result()
 
+    @abstractmethod
     async def _aregister_region(self, name: str, byte_size: int) -> None:
-        raise NotImplementedError
+        """Register a shared-memory region with the server (the transport's lifecycle call)."""
 
+    @abstractmethod
     async def _aunregister_region(self, name: str) -> None:
-        raise NotImplementedError
+        """Unregister a shared-memory region."""
 
     async def _close_shared_memory(self) -> None:
         """Unregister (on this loop) and unlink the client's region, if it has one."""

@@ -213,19 +213,9 @@ def body_from_frame(frame: EncodedFrame, transport: str, lease: SharedMemoryLeas
     for name, part in frame.masks.items():
         meta[f"{name}_encoding"] = part.encoding
     if lease is not None and (lease.rgb or lease.depth):
-        return _shm_body(meta, frame, lease)
+        return _json_body(meta, frame.rgb, frame.depth, frame.masks, lease)
     build = {"raw": _raw_body, "multipart": _multipart_body, "json": _json_body}[transport]
     return build(meta, frame.rgb, frame.depth, frame.masks)
-
-
-def _shm_body(meta: dict[str, Any], frame: EncodedFrame, lease: SharedMemoryLease) -> RequestBody:
-    body = {**meta, **{name: base64.b64encode(part.data).decode() for name, part in frame.masks.items()}}
-    for name, ref, part in (("rgb", lease.rgb, frame.rgb), ("depth", lease.depth, frame.depth)):
-        if ref is not None:
-            body[f"{name}_shm"] = ref.as_dict()
-        else:
-            body[name] = base64.b64encode(part.data).decode()
-    return RequestBody([json.dumps(body).encode()], {"Content-Type": "application/json"})
 
 
 def _raw_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
@@ -257,13 +247,17 @@ def _multipart_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[st
     return RequestBody(buffers, {"Content-Type": f"multipart/form-data; boundary={boundary}"})
 
 
-def _json_body(meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part]) -> RequestBody:
-    body = {
-        **meta,
-        "rgb": base64.b64encode(rgb.data).decode(),
-        "depth": base64.b64encode(depth.data).decode(),
-        **{name: base64.b64encode(part.data).decode() for name, part in masks.items()},
-    }
+def _json_body(
+    meta: dict[str, Any], rgb: Part, depth: Part, masks: dict[str, Part], lease: SharedMemoryLease | None = None
+) -> RequestBody:
+    """JSON with base64 payloads; an image the ``lease`` holds goes as its ``*_shm`` reference instead."""
+    body = {**meta, **{name: base64.b64encode(part.data).decode() for name, part in masks.items()}}
+    for name, part in (("rgb", rgb), ("depth", depth)):
+        ref = getattr(lease, name) if lease is not None else None
+        if ref is not None:
+            body[f"{name}_shm"] = ref.as_dict()
+        else:
+            body[name] = base64.b64encode(part.data).decode()
     return RequestBody([json.dumps(body).encode()], {"Content-Type": "application/json"})
 
 
