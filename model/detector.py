@@ -33,6 +33,7 @@ from model.e3gnet import E3GNet
 from model.gripper import GripperGeometry
 from model.postprocess import postprocess
 from model.preprocess import PreparedFrame, collate, prepare_frame, validate_frame
+from model.sensor_check import SensorDepth
 from model.types import CameraIntrinsics, CheckedFrame, DetectionResult, DetectOptions, FrameRequest
 from model.weights import DEFAULT_WEIGHTS, WeightsError, load_weights
 
@@ -176,6 +177,7 @@ class GraspDetector:
         results = []
         network_ms = (t2 - t1) * 1000.0
         preprocess_ms = (t1 - t0) * 1000.0 / len(frames)
+        cfg = self.config.input
         for i, (frame, prep) in enumerate(zip(checked, prepared, strict=True)):
             tp = time.perf_counter()
             opts = frame.options
@@ -189,6 +191,7 @@ class GraspDetector:
                 self.gripper,
                 self.config.gripper.width_margin,
                 frame_warnings,
+                SensorDepth(frame.depth, frame.depth_scale, frame.intrinsics, cfg.min_depth, cfg.max_depth),
             )
             grasps.frame_id = opts.frame_id
             grasps_base = None

@@ -15,6 +15,7 @@ from e3grasp_client.grasps import Grasps
 from model.antipodal import combine_scores, contact_scores
 from model.geometry import project_points
 from model.gripper import GripperGeometry, grasp_collisions
+from model.sensor_check import SENSOR_CHECK_TOP, SensorDepth, first_clear
 from model.types import CameraIntrinsics, DetectOptions, InputError
 from model.workspace import MIN_AUTO_GRASPS, auto_workspace, base_up_in_camera, box_keep
 
@@ -124,6 +125,7 @@ def postprocess(
     gripper: GripperGeometry = GripperGeometry(),
     width_margin: float = 0.0,
     warnings: list[str] | None = None,
+    sensor: SensorDepth | None = None,
 ) -> Grasps:
     """Filter and rank one frame's candidates.
 
@@ -137,6 +139,8 @@ def postprocess(
         width_margin: clearance the decoder added to each width; a grasp is dropped only when its contact
             width (width − margin) exceeds the stroke, otherwise its width is clipped into the stroke.
         warnings: notes for the response are appended here (e.g. ``workspace="auto"`` found no plane).
+        sensor: the caller's depth at its own resolution; with it (and ``collision_check``) the leading
+            grasps are re-checked against every pixel (:mod:`model.sensor_check`).
 
     Returns:
         Surviving grasps sorted by descending score, at most ``options.max_grasps``. With
@@ -148,10 +152,10 @@ def postprocess(
     cloud = _ObservedCloud(depth_m, intrinsics)
     inside = np.arange(len(g)) if on_surface is None else np.flatnonzero(on_surface)
     elsewhere = np.zeros(0, dtype=np.int64) if on_surface is None else np.flatnonzero(~on_surface)
-    kept = _check_and_rank(g, inside, cloud, depth_m, intrinsics, options, gripper)
+    kept = _check_and_rank(g, inside, cloud, depth_m, intrinsics, options, gripper, sensor)
     if len(elsewhere) and len(kept) < min(MIN_AUTO_GRASPS, options.max_grasps):
         # workspace="auto" must never leave the robot without an answer: the rest of the view follows.
-        extra = _check_and_rank(g, elsewhere, cloud, depth_m, intrinsics, options, gripper)
+        extra = _check_and_rank(g, elsewhere, cloud, depth_m, intrinsics, options, gripper, sensor)
         if len(extra):
             merged = Grasps.concatenate([kept, extra])
             priority = merged[np.arange(len(merged))]
@@ -219,6 +223,7 @@ def _check_and_rank(
     intrinsics: CameraIntrinsics,
     options: DetectOptions,
     gripper: GripperGeometry,
+    sensor: SensorDepth | None = None,
 ) -> Grasps:
     """Collision/empty check of the best of ``g[index]``, optional geometric ranking, NMS and top-k."""
     # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
@@ -239,7 +244,10 @@ def _check_and_rank(
         g = g[result.valid]
     if len(g) and options.rank == "geometry":
         g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
-    return g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)[: options.max_grasps]]
+    g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
+    if len(g) and options.collision_check and sensor is not None:
+        g = g[first_clear(sensor, g, min(options.max_grasps, SENSOR_CHECK_TOP), gripper)]
+    return g[: options.max_grasps]
 
 
 def split_workspace(
