@@ -315,6 +315,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="as-is",
         help="colour ablation for the model variants: the frame's colour, its luminance, or flat grey",
     )
+    p.add_argument(
+        "--precision",
+        choices=("fp32", "bf16", "int8"),
+        default="fp32",
+        help="the model's dense-pass precision (model/precision.py)",
+    )
     p.add_argument("--no-baseline", action="store_true", help="skip the analytic baseline")
     p.add_argument("--per-frame", action="store_true", help="keep every grasp's verdict in the frame records")
     p.add_argument("--output", type=Path, default=None, help="also write the JSON here")
@@ -324,8 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from model.detector import GraspDetector
+    from model.precision import apply_precision
 
-    detector = GraspDetector.from_weights(args.weights)
+    detector = apply_precision(GraspDetector.from_weights(args.weights), args.precision)
     plain = DetectOptions(max_grasps=args.top_k, workspace="none", rank="model")
     base = plain.with_updates(workspace=args.workspace or "none", rank=args.rank or "model")
     names = list(ALL_VARIANTS) if args.variants == "all" else args.variants.split(",")

@@ -255,7 +255,7 @@ class LabelOracle:
         return DetectionResult(grasps=grasps, options=EVAL_DETECT_OPTIONS, model_id=self.model_id)
 
 
-def _load_method(name: str, weights: str | None) -> Any:
+def _load_method(name: str, weights: str | None, precision: str = "fp32") -> Any:
     if name == "labels":
         return LabelOracle()
     if name == "baseline":
@@ -263,8 +263,9 @@ def _load_method(name: str, weights: str | None) -> Any:
 
         return AntipodalBaseline()
     from model.detector import GraspDetector  # lazy: torch only for the model
+    from model.precision import apply_precision
 
-    return GraspDetector.from_weights(weights)
+    return apply_precision(GraspDetector.from_weights(weights), precision)
 
 
 def _load_layout(args: argparse.Namespace) -> tuple[Any, list[int]]:
@@ -293,6 +294,12 @@ def _parser() -> argparse.ArgumentParser:
         help="model (E3GNet), baseline (analytic antipodal) or labels (the dataset's ground truth: the ceiling)",
     )
     parser.add_argument("--weights", help="safetensors weights (default: the shipped weights)")
+    parser.add_argument(
+        "--precision",
+        choices=("fp32", "bf16", "int8"),
+        default="fp32",
+        help="the model's dense-pass precision (model/precision.py)",
+    )
     parser.add_argument("--max-scenes", type=int, help="evaluate only the first N scenes of the split")
     parser.add_argument("--views", type=int, help="views per scene, evenly spread (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="toy-scene seed")
@@ -321,8 +328,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"e3grasp eval: no scenes in split {args.split!r}", file=sys.stderr)
         return 2
     try:
-        method = _load_method(args.method, args.weights)
-    except (OSError, RuntimeError, ValueError) as exc:  # WeightsError names the file
+        method = _load_method(args.method, args.weights, args.precision)
+    except (OSError, RuntimeError, ValueError) as exc:  # WeightsError and PrecisionError name the cause
         print(f"e3grasp eval: cannot load the {args.method}: {exc}", file=sys.stderr)
         return 2
 

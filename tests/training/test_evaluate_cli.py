@@ -158,3 +158,14 @@ def test_baseline_on_real_frames_grasps_the_object(name: str) -> None:
     jaw_centres = grasps.translations + grasps.depths[:, None] * grasps.approaches
     distance = np.sqrt(((jaw_centres[:, None] - object_points[None]) ** 2).sum(-1)).min(axis=1)
     assert np.count_nonzero(distance < 0.03) >= 8
+
+
+def test_cli_evaluates_the_model_at_the_precision_it_is_given(capsys: pytest.CaptureFixture[str]) -> None:
+    from model.precision import bf16_supported
+
+    code = e3grasp_main(["eval", "--toy", "1", "--views", "1", "--precision", "bf16", "--json", "--quiet"])
+    if bf16_supported():
+        assert code == 0
+        assert json.loads(capsys.readouterr().out)["model_id"].endswith("+bf16")
+    else:  # a CPU without bf16 kernels: a clear refusal, not a silent fp32 run
+        assert code == 2 and "bf16" in capsys.readouterr().err
