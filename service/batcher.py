@@ -205,23 +205,34 @@ class DynamicBatcher(Generic[T, R]):
         self._waiting += 1
         self._observer.on_queue_depth(self._waiting)
         self._queue.put_nowait(pending)
+        # The deadline is a timer on the loop that fails the item's future, not asyncio.wait_for around a
+        # shield: that pair adds a task, a waiter and several callbacks (loop turns) to every request.
+        timer = None if timeout_s is None else loop.call_later(timeout_s, self._expire, pending, timeout_s)
         try:
-            if timeout_s is None:
-                return await asyncio.shield(pending.future)
-            return await asyncio.wait_for(asyncio.shield(pending.future), timeout_s)
-        except TimeoutError:
-            if timeout_s is None:  # no deadline of ours: the batch function itself raised it
-                raise
-            self._abandon(pending, expired=True)
-            raise DeadlineExceeded(f"deadline of {timeout_s * 1000:.0f} ms exceeded") from None
+            return await pending.future
         except asyncio.CancelledError:
             # The caller went away (client disconnect, RPC cancelled). A gRPC client's own deadline
             # cancels the call at about the moment ours fires: count that as an expiry too.
             at_deadline = pending.deadline is not None and time.monotonic() >= pending.deadline - DEADLINE_SLACK_S
             self._abandon(pending, expired=at_deadline)
             raise
+        finally:
+            if timer is not None:
+                timer.cancel()
+
+    def _expire(self, pending: _Pending[T], timeout_s: float) -> None:
+        """The item's deadline fired while it was queued or computing: fail its caller now."""
+        if pending.future.done():
+            return
+        self._unqueue(pending, expired=True)  # still queued: it will never be computed
+        pending.future.set_exception(DeadlineExceeded(f"deadline of {timeout_s * 1000:.0f} ms exceeded"))
 
     def _abandon(self, pending: _Pending[T], *, expired: bool) -> None:
+        self._unqueue(pending, expired=expired)
+        if not pending.future.done():
+            pending.future.cancel()
+
+    def _unqueue(self, pending: _Pending[T], *, expired: bool) -> None:
         if pending.state == _QUEUED:
             # Still waiting: it will be skipped, never computed.
             pending.state = _FINISHED
@@ -229,8 +240,6 @@ class DynamicBatcher(Generic[T, R]):
             self._observer.on_queue_depth(self._waiting)
             if expired:
                 self._observer.on_expired()
-        if not pending.future.done():
-            pending.future.cancel()
 
     # ----------------------------------------------------------------- loop
     async def _loop(self) -> None:

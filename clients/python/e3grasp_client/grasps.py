@@ -35,26 +35,24 @@ def matrix_to_quaternion(matrices: np.ndarray) -> np.ndarray:
     """Convert rotation matrices (N, 3, 3) to unit quaternions (N, 4) in (x, y, z, w) order, w >= 0."""
     m = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, 3)
     n = m.shape[0]
-    q = np.empty((n, 4))
     trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
     # Pick, per matrix, the numerically largest of w, x, y, z to divide by (Shepperd's method).
     diag = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2], trace], axis=1)
     choice = diag.argmax(axis=1)
-    for i in range(n):
-        r = m[i]
-        c = choice[i]
-        if c == 3:
-            s = 2.0 * np.sqrt(max(1.0 + trace[i], 1e-12))
-            q[i] = [(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s]
-        elif c == 0:
-            s = 2.0 * np.sqrt(max(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 1e-12))
-            q[i] = [0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s]
-        elif c == 1:
-            s = 2.0 * np.sqrt(max(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 1e-12))
-            q[i] = [(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s]
-        else:
-            s = 2.0 * np.sqrt(max(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 1e-12))
-            q[i] = [(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s]
+    r = {(i, j): m[:, i, j] for i in range(3) for j in range(3)}
+    # All four of Shepperd's cases for every matrix (the same float operations as one case at a time),
+    # then each row takes its own: no Python loop over the grasps.
+    cases = []
+    s = 2.0 * np.sqrt(np.maximum(1.0 + trace, 1e-12))
+    cases.append([(r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s])
+    s = 2.0 * np.sqrt(np.maximum(1.0 + r[0, 0] - r[1, 1] - r[2, 2], 1e-12))
+    cases.append([0.25 * s, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s])
+    s = 2.0 * np.sqrt(np.maximum(1.0 + r[1, 1] - r[0, 0] - r[2, 2], 1e-12))
+    cases.append([(r[0, 1] + r[1, 0]) / s, 0.25 * s, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s])
+    s = 2.0 * np.sqrt(np.maximum(1.0 + r[2, 2] - r[0, 0] - r[1, 1], 1e-12))
+    cases.append([(r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s, (r[1, 0] - r[0, 1]) / s])
+    stacked = np.stack([np.stack(case, axis=1) for case in cases])  # (4 cases: w, x, y, z largest; N; 4)
+    q = stacked[np.select([choice == 3, choice == 0, choice == 1], [0, 1, 2], 3), np.arange(n)]
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1.0
     return q
@@ -287,20 +285,32 @@ class Grasps:
         ``track_id`` and ``age`` are added only when some grasp is tracked, so untracked results (every
         REST result) keep their exact shape.
         """
-        quats = self.as_quaternions()
+        # Whole columns to Python lists at once (one C call each), then one dict per grasp.
+        columns = zip(
+            self.scores.tolist(),
+            self.widths.tolist(),
+            self.heights.tolist(),
+            self.depths.tolist(),
+            self.translations.tolist(),
+            self.as_quaternions().tolist(),
+            self.rotations.tolist(),
+            self.object_ids.tolist(),
+            strict=True,
+        )
+        frame_id = self.frame_id
         items = [
             {
-                "score": float(self.scores[i]),
-                "width": float(self.widths[i]),
-                "height": float(self.heights[i]),
-                "depth": float(self.depths[i]),
-                "position": self.translations[i].tolist(),
-                "quaternion": quats[i].tolist(),
-                "rotation_matrix": self.rotations[i].tolist(),
-                "object_id": int(self.object_ids[i]),
-                "frame_id": self.frame_id,
+                "score": score,
+                "width": width,
+                "height": height,
+                "depth": depth,
+                "position": position,
+                "quaternion": quaternion,
+                "rotation_matrix": rotation,
+                "object_id": object_id,
+                "frame_id": frame_id,
             }
-            for i in range(len(self))
+            for score, width, height, depth, position, quaternion, rotation, object_id in columns
         ]
         if self.track_ids.any() or self.ages.any():
             for item, track_id, age in zip(items, self.track_ids.tolist(), self.ages.tolist(), strict=True):

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
-from fastapi.responses import JSONResponse
 
 from service.rest.body import parse_detect_request
 from service.rest.deps import ServiceDep
-from service.rest.schemas import DETECT_BODY_DOC, ERROR_RESPONSES, DetectResponse, outcome_json
+from service.rest.schemas import (
+    DETECT_BODY_DOC,
+    ERROR_RESPONSES,
+    DetectionJSONResponse,
+    DetectResponse,
+    outcome_json,
+)
 
 router = APIRouter(prefix="/v1", tags=["grasps"])
 
@@ -19,7 +24,7 @@ router = APIRouter(prefix="/v1", tags=["grasps"])
     openapi_extra=DETECT_BODY_DOC,
     summary="Detect grasps in one RGB-D frame",
 )
-async def detect_grasps(request: Request, service: ServiceDep) -> JSONResponse:
+async def detect_grasps(request: Request, service: ServiceDep) -> DetectionJSONResponse:
     """Detect 6-DoF grasps; poses in the camera frame (and the base frame when extrinsics are given).
 
     One request is one frame. Tracking grasps across frames (stable track ids, smoothed poses, a sticky top
@@ -27,4 +32,4 @@ async def detect_grasps(request: Request, service: ServiceDep) -> JSONResponse:
     """
     raw = await parse_detect_request(request, service.settings.max_request_bytes)
     outcome = await service.detect(raw)
-    return JSONResponse(outcome_json(outcome, service.model_id))
+    return DetectionJSONResponse(outcome_json(outcome, service.model_id))
