@@ -11,7 +11,8 @@ check: it is there for the wrist, not for thin parts.
 
 Measured on the 20 real dev frames (``e3grasp bench real``, shipped weights, ``workspace: "auto"``): the
 re-check took the judge's "collision" verdicts among the top 10 from 8 to 0, and the top-1 good count
-from 17 to 19 of 20. On the 1280×720 benchmark frame it costs about 0.7 ms for 10 grasps.
+from 17 to 19 of 20. On the 1280×720 benchmark frame it takes about 0.7 ms for 10 grasps on its own and
+adds 1.1 ms to the detector's post-processing (A/B in one process).
 
 Cost: each of a grasp's three solid parts (two fingers, the palm) is a box; its 8 corners project to a
 pixel window that holds every pixel whose point can fall inside it (a convex box in front of the camera
