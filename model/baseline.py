@@ -32,7 +32,7 @@ from model.antipodal import estimate_normals  # shared with the detector's geome
 from model.geometry import depth_to_points
 from model.gripper import GripperGeometry, grasp_collisions
 from model.postprocess import COLLISION_TOLERANCE, COLLISION_VOXEL, EMPTY_THRESHOLD, apply_workspace, grasp_nms
-from model.sensor_check import SENSOR_CHECK_TOP, SensorDepth, first_clear
+from model.sensor_check import SensorDepth, recheck_leading
 from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
 
 __all__ = ["AntipodalBaseline", "BaselineConfig", "estimate_normals", "remove_dominant_plane"]
@@ -198,8 +198,9 @@ class AntipodalBaseline:
         grasps = grasps[grasps.scores >= options.min_score]
         if len(grasps) and options.collision_check:  # the detector's re-check of its leading grasps, too
             sensor = SensorDepth(depth_m, 1.0, k, np.finfo(np.float32).tiny, np.inf)
-            grasps = grasps[first_clear(sensor, grasps, min(options.max_grasps, SENSOR_CHECK_TOP), self.gripper)]
-        grasps = grasps[: options.max_grasps]
+            grasps = recheck_leading(sensor, grasps, options.max_grasps, self.gripper)
+        else:
+            grasps = grasps[: options.max_grasps]
         grasps.frame_id = options.frame_id
         end = time.perf_counter()
         timings = {

@@ -15,7 +15,7 @@ from e3grasp_client.grasps import Grasps
 from model.antipodal import combine_scores, contact_scores
 from model.geometry import project_points
 from model.gripper import GripperGeometry, grasp_collisions
-from model.sensor_check import SENSOR_CHECK_TOP, SensorDepth, first_clear
+from model.sensor_check import SensorDepth, recheck_leading
 from model.types import CameraIntrinsics, DetectOptions, InputError
 from model.workspace import MIN_AUTO_GRASPS, auto_workspace, base_up_in_camera, box_keep
 
@@ -246,7 +246,7 @@ def _check_and_rank(
         g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
     g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
     if len(g) and options.collision_check and sensor is not None:
-        g = g[first_clear(sensor, g, min(options.max_grasps, SENSOR_CHECK_TOP), gripper)]
+        return recheck_leading(sensor, g, options.max_grasps, gripper)
     return g[: options.max_grasps]
 
 

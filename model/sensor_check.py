@@ -32,7 +32,14 @@ from e3grasp_client.grasps import Grasps
 from model.gripper import GripperGeometry
 from model.types import CameraIntrinsics
 
-__all__ = ["MAX_COLLIDING_POINTS", "SENSOR_CHECK_TOP", "SensorDepth", "first_clear", "sensor_collisions"]
+__all__ = [
+    "MAX_COLLIDING_POINTS",
+    "SENSOR_CHECK_TOP",
+    "SensorDepth",
+    "first_clear",
+    "recheck_leading",
+    "sensor_collisions",
+]
 
 # DESIGN §6.1: a grasp collides with more than 3 observed points inside its fingers, or inside its palm.
 MAX_COLLIDING_POINTS = 3
@@ -180,3 +187,12 @@ def first_clear(sensor: SensorDepth, grasps: Grasps, wanted: int, geometry: Grip
         clear += int(np.count_nonzero(~hits))
         next_index = int(batch[-1]) + 1
     return np.flatnonzero(keep)
+
+
+def recheck_leading(sensor: SensorDepth, grasps: Grasps, max_grasps: int, geometry: GripperGeometry) -> Grasps:
+    """A ranked result's top ``max_grasps`` after re-checking its first :data:`SENSOR_CHECK_TOP` grasps.
+
+    The one entry point of the detector's post-processing and the analytic baseline: a leading grasp that
+    collides at the sensor's resolution is dropped and the next one moves up.
+    """
+    return grasps[first_clear(sensor, grasps, min(max_grasps, SENSOR_CHECK_TOP), geometry)[:max_grasps]]
