@@ -14,7 +14,7 @@ PIP_COMPILE = CUSTOM_COMPILE_COMMAND="make lock" $(BIN)/pip-compile --quiet --st
 
 .PHONY: setup lock serve detect test test-fast lint typecheck fmt bench protos dist clean
 
-$(STAMP): $(LOCK) pyproject.toml clients/python/pyproject.toml
+$(STAMP): $(LOCK) pyproject.toml clients/python/pyproject.toml model/native/kernels.c
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q -r $(LOCK)
 	$(BIN)/pip install -q --no-deps --no-build-isolation -e clients/python -e .

@@ -218,16 +218,24 @@ def sweep(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def ab(args: argparse.Namespace) -> dict[str, Any]:
-    """Replaced loops vs batched code, interleaved: post-processing (collision + NMS) and FPS."""
+    """Replaced loops vs batched code vs compiled loops, interleaved: post-processing and FPS.
+
+    ``post_loop``: the per-candidate collision check and loop NMS; ``post_numpy``: the batched numpy passes;
+    ``post_native``: the compiled kernels of :mod:`model.native` (collision and sensor re-check).
+    """
+    import functools
+
     import numpy as np
 
     from benchmarks.reference_postprocess import grasp_collisions_loop, grasp_nms_loop
+    from model import native
     from model import postprocess as pp
     from model import region_feature_propagation as rfp
+    from model import sensor_check as sc
     from model.gripper import grasp_collisions
     from model.preprocess import collate, prepare_frame
     from model.region_feature_propagation import _farthest_point_sample_loop, farthest_point_sample
-    from model.types import DetectOptions
+    from model.types import CameraIntrinsics, DetectOptions
 
     torch.set_num_threads(args.threads)
     detector = build_detector(args)
@@ -239,23 +247,50 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
         candidates = decode_grasps(outputs, batch["intrinsics"].cpu(), detector.config)[0]
         x = build_input(batch["rgb"], batch["depth"], batch["intrinsics"], detector.config.input)
         dense = detector.model.forward_dense(x)
+    cfg = detector.config.input
+    sensor = sc.SensorDepth(depth, 0.001, CameraIntrinsics.from_any(k), cfg.min_depth, cfg.max_depth)
 
     def post() -> None:
         pp.postprocess(candidates, prep.cloud_depth_m, prep.cloud_intrinsics, prep.source_intrinsics,
-                       DetectOptions(), detector.gripper, detector.config.gripper.width_margin)  # fmt: skip
+                       DetectOptions(), detector.gripper, detector.config.gripper.width_margin,
+                       sensor=sensor)  # fmt: skip
 
     def propose() -> None:
         with torch.inference_mode():
             detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
 
+    numpy_collisions = functools.partial(grasp_collisions, use_native=False)
+    numpy_sensor = functools.partial(sc.sensor_collisions, use_native=False)
     variants = {
-        "post_loop": (post, [(pp, "grasp_collisions", grasp_collisions_loop), (pp, "grasp_nms", grasp_nms_loop)]),
-        "post_batched": (post, [(pp, "grasp_collisions", grasp_collisions), (pp, "grasp_nms", pp.grasp_nms)]),
+        "post_loop": (
+            post,
+            [
+                (pp, "grasp_collisions", grasp_collisions_loop),
+                (pp, "grasp_nms", grasp_nms_loop),
+                (sc, "sensor_collisions", numpy_sensor),
+            ],
+        ),  # fmt: skip
+        "post_numpy": (
+            post,
+            [
+                (pp, "grasp_collisions", numpy_collisions),
+                (pp, "grasp_nms", pp.grasp_nms),
+                (sc, "sensor_collisions", numpy_sensor),
+            ],
+        ),  # fmt: skip
+        "post_native": (
+            post,
+            [
+                (pp, "grasp_collisions", grasp_collisions),
+                (pp, "grasp_nms", pp.grasp_nms),
+                (sc, "sensor_collisions", sc.sensor_collisions),
+            ],
+        ),  # fmt: skip
         "propose_loop": (propose, [(rfp, "farthest_point_sample", _farthest_point_sample_loop)]),
         "propose_batched": (propose, [(rfp, "farthest_point_sample", farthest_point_sample)]),
     }
-    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (rfp, "farthest_point_sample")]
-    saved = {(m.__name__, name): getattr(m, name) for m, name in originals}
+    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (sc, "sensor_collisions"), (rfp, "farthest_point_sample")]
+    saved = {(m, name): getattr(m, name) for m, name in originals}
     times: dict[str, list[float]] = {name: [] for name in variants}
     try:
         for _ in range(args.warmup + args.runs):
@@ -266,8 +301,8 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
                 fn()
                 times[name].append((time.perf_counter() - t0) * 1000)
     finally:
-        for (module_name, attr), value in saved.items():
-            setattr(pp if module_name == pp.__name__ else rfp, attr, value)
+        for (module, attr), value in saved.items():
+            setattr(module, attr, value)
     p50 = {name: round(float(np.median(v[args.warmup :])), 3) for name, v in times.items()}
     return {
         "benchmark": "model-ab",
@@ -276,7 +311,9 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
         "threads": args.threads,
         "runs": args.runs,
         "ms_p50": p50,
-        "post_speedup": round(p50["post_loop"] / p50["post_batched"], 2),
+        "native_kernels": native.available(),
+        "post_speedup": round(p50["post_loop"] / p50["post_native"], 2),
+        "post_native_over_numpy": round(p50["post_numpy"] / p50["post_native"], 2),
         "propose_speedup": round(p50["propose_loop"] / p50["propose_batched"], 2),
     }
 

@@ -24,9 +24,11 @@ ARG WEIGHTS_CHECK=1
 ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONDONTWRITEBYTECODE=1
-# binutils strips libtorch's symbol tables (about 90 MB); tini (static) is copied into the runtime stage.
+# binutils strips libtorch's symbol tables (about 90 MB); tini (static) is copied into the runtime stage;
+# gcc and the C library headers (the base's own libc6 version) compile model/native/kernels.c.
 RUN apt-get update && \
-    apt-get install -y --no-install-recommends binutils=2.40-2 tini=0.19.0-1+b3 && \
+    apt-get install -y --no-install-recommends binutils=2.40-2 tini=0.19.0-1+b3 gcc=4:12.2.0-3 \
+        libc6-dev="$(dpkg-query -W -f='${Version}' libc6)" && \
     rm -rf /var/lib/apt/lists/*
 RUN python3 -m venv /opt/venv
 ENV PATH=/opt/venv/bin:$PATH

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from model import native
 from model.config import E3GNetConfig
 from model.decode import decode_grasps
 from model.e3gnet import E3GNet
@@ -105,12 +106,14 @@ class GraspDetector:
 
     # ------------------------------------------------------------------ introspection
     def info(self) -> dict[str, Any]:
-        """Model id, variant, network input size, config and model card (JSON-friendly)."""
+        """Model id, variant, network input size, post-processing kernels, config and card (JSON-friendly)."""
         return {
             "model_id": self.model_id,
             "variant": self.config.encoder.variant,
             "input_size": [self.config.input.width, self.config.input.height],
             "device": str(self.device),
+            # "native" where the compiled post-processing loops are built (model/native.py), else "numpy".
+            "postprocess_kernels": "native" if native.available() else "numpy",
             "config": self.config.to_dict(),
             "card": {k: v for k, v in self.card.items() if k != "config"},
         }

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model import native
+
 __all__ = [
     "GRASPNET_EVAL_GRIPPER",
     "CollisionResult",
@@ -347,6 +349,7 @@ def grasp_collisions(
     empty_threshold: int = 10,
     voxel_size: float | None = None,
     collision_tolerance: int = 0,
+    use_native: bool = True,
 ) -> CollisionResult:
     """Check every grasp's gripper boxes against a point cloud, all grasps at once.
 
@@ -367,6 +370,8 @@ def grasp_collisions(
             that do not depend on the sensor's point density.
         collision_tolerance: a grasp collides when more than this many points are inside the gripper
             (0 = any point, as graspnetAPI; a few points absorb sensor outliers on observed clouds).
+        use_native: run the compiled loop (:mod:`model.native`) where this install has it: the same
+            counts, about 10x faster. False forces the numpy passes below (the reference).
 
     Returns:
         A :class:`CollisionResult` with one entry per grasp.
@@ -387,8 +392,29 @@ def grasp_collisions(
     if n == 0 or columns.shape[1] == 0:
         return CollisionResult(zeros > collision_tolerance, zeros < empty_threshold, zeros, zeros.copy())
 
-    boxes = _gripper_boxes(grasps, geometry)
     spread = top - origin
+    if use_native:
+        counts = native.grasp_collision_counts(
+            columns,
+            origin,
+            spread,
+            voxel_size,
+            grasps.rotations,
+            grasps.translations,
+            grasps.widths,
+            grasps.depths,
+            (
+                geometry.height,
+                geometry.finger_width,
+                geometry.palm_depth,
+                geometry.palm_thickness,
+                geometry.approach_distance,
+            ),
+        )
+        if counts is not None:
+            between, colliding = counts
+            return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)
+    boxes = _gripper_boxes(grasps, geometry)
     a, b, c = (int(k) for k in np.argsort(-spread))
     axes = (a, c, b)  # columns over the two widest axes, sorted along the narrowest inside a column
     if voxel_size is not None:

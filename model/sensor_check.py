@@ -19,7 +19,8 @@ pixel window that holds every pixel whose point can fall inside it (a convex box
 projects into the hull of its corners). Windows wider or taller than :data:`MAX_WINDOW_SIDE_PX` are read
 every s-th pixel, and each read pixel then counts for s², so the rule stays about as strict as at full
 resolution. One comparison per window pixel keeps the pixels within the box's depth range; only those
-few are back-projected and tested, for all boxes at once. Pure numpy.
+few are back-projected and tested, for all boxes at once; the compiled loop of :mod:`model.native` does
+the same per pixel where this install has it.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model import native
 from model.gripper import GripperGeometry
 from model.types import CameraIntrinsics
 
@@ -47,6 +49,10 @@ MAX_COLLIDING_POINTS = 3
 SENSOR_CHECK_TOP = 10
 # A part's window wider or taller than this is read every s-th pixel (at most about this squared pixels).
 MAX_WINDOW_SIDE_PX = 160
+
+
+# Per grasp, its boxes' counts (left finger, right finger, palm) summed as DESIGN §6.1 counts them.
+_FINGERS_AND_PALM = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -127,13 +133,17 @@ def _windows(corners: np.ndarray, k: CameraIntrinsics, shape: tuple[int, int]) -
     return u0.astype(np.int64), v0.astype(np.int64), cols, rows, stride
 
 
-def sensor_collisions(sensor: SensorDepth, grasps: Grasps, geometry: GripperGeometry = GripperGeometry()) -> np.ndarray:
+def sensor_collisions(
+    sensor: SensorDepth, grasps: Grasps, geometry: GripperGeometry = GripperGeometry(), use_native: bool = True
+) -> np.ndarray:
     """(N,) bool: grasps whose fingers, or whose palm, hold more than :data:`MAX_COLLIDING_POINTS` sensor points.
 
     Args:
         sensor: the caller's depth.
         grasps: grasps in the camera frame of ``sensor``.
         geometry: the gripper's box model (its approach corridor is not used here).
+        use_native: count the window pixels with the compiled loop (:mod:`model.native`) where this
+            install has it (the same counts); False forces the numpy passes (the reference).
     """
     n = len(grasps)
     if n == 0:
@@ -148,6 +158,20 @@ def sensor_collisions(sensor: SensorDepth, grasps: Grasps, geometry: GripperGeom
     # drops most, on a strided view of the window (no copy); the few survivors are tested exactly below.
     z_near = np.maximum(corners[:, :, 2].min(axis=1) - 1e-6, sensor.min_depth) / sensor.depth_scale
     z_far = np.minimum(corners[:, :, 2].max(axis=1) + 1e-6, sensor.max_depth) / sensor.depth_scale
+    if use_native:
+        weighted = native.sensor_box_counts(
+            sensor.depth,
+            sensor.depth_scale,
+            (k.fx, k.fy, k.cx, k.cy),
+            (u0, v0, cols, rows, stride),
+            (z_near, z_far),
+            rotations,
+            translations,
+            low,
+            high,
+        )
+        if weighted is not None:
+            return (weighted.reshape(n, 3) @ _FINGERS_AND_PALM > MAX_COLLIDING_POINTS).any(axis=1)
     hits: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for b in np.flatnonzero(cols * rows):  # at most 3 × SENSOR_CHECK_TOP boxes per round
         s = int(stride[b])

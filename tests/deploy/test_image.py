@@ -148,6 +148,7 @@ def test_ready_with_baked_in_weights_and_card(container: dict, reference: Any, r
         info = client.model_info()
     assert info["model_id"] == reference["model_id"]  # the bundled weights, not a random init
     assert info["card"], "model card missing from /v1/model"
+    assert info["postprocess_kernels"] == "native", "the build stage did not compile model/native/kernels.c"
     files = docker(
         "exec", container["name"], "python", "-c",
         "from model.weights import DEFAULT_WEIGHTS as w; import pathlib; "

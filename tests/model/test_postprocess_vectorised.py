@@ -21,6 +21,7 @@ import pytest
 from e3grasp_client.grasps import Grasps
 
 from benchmarks.reference_postprocess import grasp_collisions_loop, grasp_nms_loop
+from model import native
 from model import postprocess as pp
 from model.config import E3GNetConfig
 from model.gripper import (
@@ -91,10 +92,19 @@ def _voxel_reference(points: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 def _assert_same(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry, **kwargs: object) -> None:
+    """The numpy passes and the compiled loop (``model.native``) both give the per-candidate verdicts."""
     expected = grasp_collisions_loop(points, grasps, geometry, **kwargs)  # type: ignore[arg-type]
-    got = grasp_collisions(points, grasps, geometry, **kwargs)  # type: ignore[arg-type]
-    for field in FIELDS:
-        np.testing.assert_array_equal(getattr(got, field), getattr(expected, field), err_msg=field)
+    for use_native in (False, True):
+        got = grasp_collisions(points, grasps, geometry, **kwargs, use_native=use_native)  # type: ignore[arg-type]
+        for field in FIELDS:
+            np.testing.assert_array_equal(
+                getattr(got, field), getattr(expected, field), err_msg=f"{field}, use_native={use_native}"
+            )
+
+
+def test_the_compiled_kernels_are_built() -> None:
+    """``make setup`` compiles model/native/kernels.c: the equivalence tests above must exercise it."""
+    assert native.available(), f"model/_kernels*.so missing or not loadable (found: {native.library_path()})"
 
 
 @pytest.mark.parametrize("name", FRAMES)

@@ -45,17 +45,32 @@ def _wire_scene() -> tuple[np.ndarray, CameraIntrinsics]:
     return depth, k
 
 
+@pytest.mark.parametrize("use_native", [False, True])
 @pytest.mark.parametrize("name", FRAMES)
-def test_verdicts_equal_the_judges_collision_rule_at_full_resolution(name: str, monkeypatch) -> None:
+def test_verdicts_equal_the_judges_collision_rule_at_full_resolution(name: str, use_native: bool, monkeypatch) -> None:
     monkeypatch.setattr(sc, "MAX_WINDOW_SIDE_PX", 10**6)  # never stride: every pixel, as the judge counts
     frame = _frame(name)
     k = CameraIntrinsics.from_any(frame.intrinsics)
     grasps = _top(_recorded(name), 60)
     depth_m = frame.depth.astype(np.float64) * frame.depth_scale
     expected = [verdict == "collision" for verdict in judge_grasps(build_scene(depth_m, k), grasps)]
-    got = sc.sensor_collisions(_sensor(frame.depth, k, frame.depth_scale), grasps, SERVICE_GRIPPER)
+    got = sc.sensor_collisions(_sensor(frame.depth, k, frame.depth_scale), grasps, SERVICE_GRIPPER, use_native)
     assert got.tolist() == expected
     assert 0 < sum(expected) < len(expected)  # the frames test both verdicts
+
+
+@pytest.mark.parametrize("side", [8, 40, sc.MAX_WINDOW_SIDE_PX])
+@pytest.mark.parametrize("name", FRAMES)
+def test_the_compiled_loop_gives_the_numpy_verdicts_on_strided_windows(name: str, side: int, monkeypatch) -> None:
+    monkeypatch.setattr(sc, "MAX_WINDOW_SIDE_PX", side)
+    frame = _frame(name)
+    k = CameraIntrinsics.from_any(frame.intrinsics)
+    grasps = _top(_recorded(name), 120)
+    for depth, scale in ((frame.depth, frame.depth_scale), (frame.depth * np.float32(frame.depth_scale), 1.0)):
+        sensor = _sensor(depth, k, scale)
+        expected = sc.sensor_collisions(sensor, grasps, SERVICE_GRIPPER, use_native=False)
+        assert sc.sensor_collisions(sensor, grasps, SERVICE_GRIPPER, use_native=True).tolist() == expected.tolist()
+        assert 0 < expected.sum() < len(expected)
 
 
 def test_a_strided_window_is_as_strict_as_full_resolution(monkeypatch) -> None:

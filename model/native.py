@@ -1,0 +1,161 @@
+"""The compiled post-processing loops (``model/native/kernels.c``), when this install has them.
+
+pip compiles the C file into ``model/_kernels*.so`` where it installs the package (an optional setuptools
+extension: an install without a C compiler still works). Each kernel returns exactly what its numpy twin
+returns (the tests compare them on recorded candidates); the numpy code is the reference and the fallback.
+
+``E3GRASP_NATIVE=0`` in the environment turns the kernels off (A/B benchmarks, debugging).
+
+Example:
+    >>> from model import native
+    >>> native.available() in (True, False)
+    True
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import os
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["available", "grasp_collision_counts", "library_path", "sensor_box_counts"]
+
+_DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
+_INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
+_I64, _F64 = ctypes.c_int64, ctypes.c_double
+# Depth dtypes e3g_sensor_box_counts reads, by its dtype code.
+_DEPTH_CODES = {np.dtype(np.uint16): 0, np.dtype(np.float32): 1, np.dtype(np.float64): 2}
+
+
+def library_path() -> Path | None:
+    """The built library next to this module (``_kernels`` + an extension suffix), or None."""
+    here = Path(__file__).resolve().parent
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        candidate = here / f"_kernels{suffix}"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@cache
+def _library() -> ctypes.CDLL | None:
+    if os.environ.get("E3GRASP_NATIVE", "1") == "0":
+        return None
+    path = library_path()
+    if path is None:
+        return None
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError:
+        return None
+    lib.e3g_grasp_collisions.restype = ctypes.c_int
+    lib.e3g_grasp_collisions.argtypes = [
+        *[_DOUBLES] * 3, _I64,  # coordinate rows, points
+        _DOUBLES, _DOUBLES, _F64,  # origin, spread, voxel size
+        *[_DOUBLES] * 4, _I64,  # rotations, translations, widths, depths, grasps
+        *[_F64] * 5,  # height, finger width, palm depth, palm thickness, approach distance
+        _INTS, _INTS,  # between, colliding (out)
+    ]  # fmt: skip
+    lib.e3g_sensor_box_counts.restype = ctypes.c_int
+    lib.e3g_sensor_box_counts.argtypes = [
+        ctypes.c_void_p, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
+        _I64, *[_INTS] * 5,  # boxes; window u0, v0, columns, rows, stride
+        *[_DOUBLES] * 6,  # z near, z far (raw units), rotations, translations, low, high
+        _DOUBLES,  # counts (out)
+    ]  # fmt: skip
+    return lib
+
+
+def available() -> bool:
+    """True when the compiled kernels are loaded (and not turned off by ``E3GRASP_NATIVE=0``)."""
+    return _library() is not None
+
+
+def _doubles(values: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(values, dtype=np.float64)
+
+
+def _check(status: int, name: str) -> None:
+    if status == 1:
+        raise MemoryError(f"{name}: out of memory")
+    if status != 0:
+        raise ValueError(f"{name}: bad argument (status {status})")
+
+
+def grasp_collision_counts(
+    columns: np.ndarray,
+    origin: np.ndarray,
+    spread: np.ndarray,
+    voxel_size: float | None,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    widths: np.ndarray,
+    depths: np.ndarray,
+    geometry: tuple[float, float, float, float, float],
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(points between the fingers, points inside the gripper) per grasp, or None without the kernels.
+
+    Args:
+        columns: (3, P) finite cloud coordinates; ``origin`` is their per-axis minimum, ``spread`` max − min.
+        voxel_size: average the points per voxel of this size first (None: test the raw points).
+        rotations, translations, widths, depths: the grasps, (N, 3, 3), (N, 3), (N,), (N,).
+        geometry: height, finger width, palm depth, palm thickness, approach distance (m).
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    rows = _doubles(columns)
+    n = len(widths)
+    between = np.zeros(n, dtype=np.int64)
+    colliding = np.zeros(n, dtype=np.int64)
+    status = lib.e3g_grasp_collisions(
+        rows[0], rows[1], rows[2], rows.shape[1], _doubles(origin), _doubles(spread),
+        float(voxel_size) if voxel_size is not None else 0.0,
+        _doubles(rotations), _doubles(translations), _doubles(widths), _doubles(depths), n,
+        *(float(value) for value in geometry), between, colliding,
+    )  # fmt: skip
+    _check(status, "e3g_grasp_collisions")
+    return between, colliding
+
+
+def sensor_box_counts(
+    depth: np.ndarray,
+    depth_scale: float,
+    intrinsics: tuple[float, float, float, float],
+    windows: tuple[np.ndarray, ...],
+    depth_range: tuple[np.ndarray, np.ndarray],
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+) -> np.ndarray | None:
+    """(B,) weighted count of the depth pixels inside each box, or None without the kernels or for this dtype.
+
+    Args:
+        depth: (H, W) raw depth, uint16, float32 or float64.
+        depth_scale: metres per raw unit.
+        intrinsics: fx, fy, cx, cy of ``depth``.
+        windows: per box, first column, first row, columns, rows and stride of its pixel window.
+        depth_range: per box, the nearest and farthest raw depth a pixel inside it can have.
+        rotations, translations: (B, 3, 3), (B, 3) the boxes' grasp poses.
+        low, high: (B, 3) the boxes in their grasps' frames.
+    """
+    lib = _library()
+    code = _DEPTH_CODES.get(depth.dtype)
+    if lib is None or code is None or depth.ndim != 2:
+        return None
+    image = np.ascontiguousarray(depth)
+    b = len(low)
+    counts = np.zeros(b, dtype=np.float64)
+    u0, v0, cols, rows, stride = (np.ascontiguousarray(part, dtype=np.int64) for part in windows)
+    status = lib.e3g_sensor_box_counts(
+        image.ctypes.data, code, image.shape[0], image.shape[1], float(depth_scale), *map(float, intrinsics),
+        b, u0, v0, cols, rows, stride, _doubles(depth_range[0]), _doubles(depth_range[1]),
+        _doubles(rotations), _doubles(translations), _doubles(low), _doubles(high), counts,
+    )  # fmt: skip
+    _check(status, "e3g_sensor_box_counts")
+    return counts

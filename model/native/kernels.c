@@ -1,0 +1,345 @@
+/*
+ * Compiled loops of the detector's post-processing, loaded with ctypes by model/native.py.
+ *
+ * Each function computes exactly what its numpy twin computes (same floating-point expressions in the
+ * same order; the build turns off FMA contraction), one grasp or one pixel at a time instead of in
+ * whole-array passes. The numpy twins stay the reference and the fallback:
+ *
+ *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
+ *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
+ *
+ * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
+ * it where it installs the package) but never imported as a module.
+ */
+
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* Visible entry points; everything else is static. */
+#if defined(_WIN32)
+#define E3G_API __declspec(dllexport)
+#else
+#define E3G_API __attribute__((visibility("default")))
+#endif
+
+#define E3G_OK 0
+#define E3G_NO_MEMORY 1
+#define E3G_BAD_ARGUMENT 2
+
+/* Columns of the spatial index: this many voxels (or COLUMN_M without voxels) on a side. */
+#define COLUMN_VOXELS 4
+#define COLUMN_M 0.02
+/* Culling margin (m): far above float rounding at metre scale, far below a voxel. */
+#define MARGIN 1e-4
+
+/* An empty slot of the voxel hash table. */
+#define NO_KEY (-1)
+
+typedef struct {
+    int64_t *keys;
+    int64_t *slots; /* voxel number of each key */
+    int64_t mask;
+} voxel_table;
+
+static int table_init(voxel_table *t, int64_t expected) {
+    int64_t size = 64;
+    while (size < 2 * expected) size <<= 1;
+    t->keys = malloc((size_t)size * sizeof(int64_t));
+    t->slots = malloc((size_t)size * sizeof(int64_t));
+    if (!t->keys || !t->slots) return E3G_NO_MEMORY;
+    memset(t->keys, 0xff, (size_t)size * sizeof(int64_t)); /* all NO_KEY */
+    t->mask = size - 1;
+    return E3G_OK;
+}
+
+static void table_free(voxel_table *t) {
+    free(t->keys);
+    free(t->slots);
+}
+
+/* The voxel number of key, adding it as voxel *count when new. */
+static int64_t table_slot(voxel_table *t, int64_t key, int64_t *count) {
+    uint64_t h = (uint64_t)key * 0x9E3779B97F4A7C15ull;
+    int64_t i = (int64_t)(h >> 17) & t->mask;
+    while (t->keys[i] != NO_KEY) {
+        if (t->keys[i] == key) return t->slots[i];
+        i = (i + 1) & t->mask;
+    }
+    t->keys[i] = key;
+    t->slots[i] = *count;
+    return (*count)++;
+}
+
+/* The gripper box of one grasp, and the half-extents of its world-axis-aligned bounding box. */
+typedef struct {
+    double centre[3];
+    double extent[3];
+} grasp_box;
+
+static grasp_box box_of(const double *r, const double *t, double width, double depth, double height,
+                        double finger_width, double x_tail) {
+    grasp_box box;
+    double x_front = depth > 0.0 ? depth : 0.0;
+    double half[3] = {(x_front - x_tail) / 2.0 + MARGIN, width / 2.0 + finger_width + MARGIN, height / 2.0 + MARGIN};
+    double mid = (x_front + x_tail) / 2.0;
+    for (int i = 0; i < 3; i++) {
+        /* r is row-major 3x3: r[3 i + j] = R[i][j]; column j is local axis j in world coordinates. */
+        box.centre[i] = t[i] + r[3 * i] * mid;
+        box.extent[i] = fabs(r[3 * i]) * half[0] + fabs(r[3 * i + 1]) * half[1] + fabs(r[3 * i + 2]) * half[2] + MARGIN;
+    }
+    return box;
+}
+
+static int64_t clamp_index(double value, int64_t n) {
+    if (!(value > 0.0)) return 0; /* also NaN */
+    if (value >= (double)(n - 1)) return n - 1;
+    return (int64_t)value;
+}
+
+/*
+ * Box-gripper verdict counts of n grasps against p points (model.gripper.grasp_collisions).
+ *
+ * points: three coordinate rows x, y, z (finite; origin is their minimum, spread max - min).
+ * voxel_size > 0: the points are first averaged per occupied voxel of the grid anchored at origin (only
+ * the voxels some box can reach: whole voxels, so their centroids are unchanged), sums in point order.
+ * rotations: (n, 3, 3) row-major; translations: (n, 3); widths, depths: (n,).
+ * between[g]: points in the closing region; colliding[g]: points in the fingers, palm or approach corridor.
+ */
+E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const double *zs, int64_t p,
+                                 const double *origin, const double *spread, double voxel_size,
+                                 const double *rotations, const double *translations, const double *widths,
+                                 const double *depths, int64_t n, double height, double finger_width,
+                                 double palm_depth, double palm_thickness, double approach_distance,
+                                 int64_t *between, int64_t *colliding) {
+    const double *coords[3] = {xs, ys, zs};
+    int status = E3G_NO_MEMORY;
+    memset(between, 0, (size_t)n * sizeof(int64_t));
+    memset(colliding, 0, (size_t)n * sizeof(int64_t));
+    if (n == 0 || p == 0) return E3G_OK;
+    if (n < 0 || p < 0) return E3G_BAD_ARGUMENT;
+
+    /* Columns over the two widest axes a and c; the third, s, is culled per point. */
+    int a = 0, c = 1, s = 2;
+    for (int i = 0; i < 3; i++) {
+        if (spread[i] < spread[s]) s = i;
+    }
+    a = s == 0 ? 1 : 0;
+    c = 3 - s - a;
+    const double cell = voxel_size > 0.0 ? COLUMN_VOXELS * voxel_size : COLUMN_M;
+    /* With voxels a point's column is its voxel cell / COLUMN_VOXELS: the grid must hold the largest. */
+    const int64_t n_a = voxel_size > 0.0 ? (int64_t)(spread[a] / voxel_size) / COLUMN_VOXELS + 1
+                                         : (int64_t)(spread[a] / cell) + 1;
+    const int64_t n_c = voxel_size > 0.0 ? (int64_t)(spread[c] / voxel_size) / COLUMN_VOXELS + 1
+                                         : (int64_t)(spread[c] / cell) + 1;
+    const int64_t n_columns = n_a * n_c;
+
+    const double x_palm = -palm_depth;
+    const double x_tail = x_palm - palm_thickness - approach_distance;
+    grasp_box *boxes = malloc((size_t)n * sizeof(grasp_box));
+    unsigned char *touched = calloc((size_t)n_columns, 1);
+    int64_t *points_column = malloc((size_t)p * sizeof(int64_t));
+    int64_t *starts = calloc((size_t)n_columns + 1, sizeof(int64_t));
+    double *cx = NULL, *cy = NULL, *cz = NULL, *sx = NULL, *sy = NULL, *sz = NULL;
+    int64_t *member = NULL, *fill = NULL;
+    voxel_table table = {NULL, NULL, 0};
+    if (!boxes || !touched || !points_column || !starts) goto done;
+
+    /* Mark the columns some grasp's bounding box reaches. */
+    for (int64_t g = 0; g < n; g++) {
+        boxes[g] = box_of(rotations + 9 * g, translations + 3 * g, widths[g], depths[g], height, finger_width, x_tail);
+        const grasp_box *b = &boxes[g];
+        int64_t a0 = clamp_index((b->centre[a] - b->extent[a] - origin[a]) / cell, n_a);
+        int64_t a1 = clamp_index((b->centre[a] + b->extent[a] - origin[a]) / cell, n_a);
+        int64_t c0 = clamp_index((b->centre[c] - b->extent[c] - origin[c]) / cell, n_c);
+        int64_t c1 = clamp_index((b->centre[c] + b->extent[c] - origin[c]) / cell, n_c);
+        for (int64_t i = a0; i <= a1; i++) memset(touched + i * n_c + c0, 1, (size_t)(c1 - c0 + 1));
+    }
+
+    /* The points to test: the centroids of the voxels in touched columns, or the raw points there. */
+    int64_t m = 0;
+    if (voxel_size > 0.0) {
+        /* Cells as model.gripper._voxel_centroids computes them; columns are whole voxels. */
+        const int64_t dims1 = (int64_t)(spread[1] / voxel_size) + 1, dims2 = (int64_t)(spread[2] / voxel_size) + 1;
+        int64_t kept = 0;
+        for (int64_t i = 0; i < p; i++) {
+            int64_t ca = (int64_t)((coords[a][i] - origin[a]) / voxel_size);
+            int64_t cc = (int64_t)((coords[c][i] - origin[c]) / voxel_size);
+            int64_t column = (ca / COLUMN_VOXELS) * n_c + cc / COLUMN_VOXELS;
+            points_column[i] = touched[column] ? column : -1;
+            kept += touched[column];
+        }
+        if (table_init(&table, kept) != E3G_OK) goto done;
+        int64_t *voxel_of = malloc((size_t)(kept > 0 ? kept : 1) * sizeof(int64_t));
+        int64_t *counts = calloc((size_t)(kept > 0 ? kept : 1), sizeof(int64_t));
+        cx = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
+        cy = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
+        cz = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
+        if (!voxel_of || !counts || !cx || !cy || !cz) {
+            free(voxel_of);
+            free(counts);
+            goto done;
+        }
+        int64_t k = 0;
+        for (int64_t i = 0; i < p; i++) {
+            if (points_column[i] < 0) continue;
+            int64_t c0 = (int64_t)((xs[i] - origin[0]) / voxel_size);
+            int64_t c1 = (int64_t)((ys[i] - origin[1]) / voxel_size);
+            int64_t c2 = (int64_t)((zs[i] - origin[2]) / voxel_size);
+            int64_t v = table_slot(&table, (c0 * dims1 + c1) * dims2 + c2, &m);
+            /* Sums in point order, as np.bincount adds its weights. */
+            cx[v] += xs[i];
+            cy[v] += ys[i];
+            cz[v] += zs[i];
+            counts[v]++;
+            voxel_of[k++] = v;
+        }
+        for (int64_t v = 0; v < m; v++) {
+            cx[v] /= (double)counts[v];
+            cy[v] /= (double)counts[v];
+            cz[v] /= (double)counts[v];
+        }
+        free(voxel_of);
+        free(counts);
+    } else {
+        cx = malloc((size_t)p * sizeof(double));
+        cy = malloc((size_t)p * sizeof(double));
+        cz = malloc((size_t)p * sizeof(double));
+        if (!cx || !cy || !cz) goto done;
+        for (int64_t i = 0; i < p; i++) {
+            int64_t column = clamp_index((coords[a][i] - origin[a]) / cell, n_a) * n_c +
+                             clamp_index((coords[c][i] - origin[c]) / cell, n_c);
+            if (!touched[column]) continue;
+            cx[m] = xs[i];
+            cy[m] = ys[i];
+            cz[m] = zs[i];
+            m++;
+        }
+    }
+
+    /* Counting sort of the test points by their own column (its culling must see them where they are). */
+    const double *test[3] = {cx, cy, cz};
+    member = malloc((size_t)(m > 0 ? m : 1) * sizeof(int64_t));
+    fill = malloc((size_t)(m > 0 ? m : 1) * sizeof(int64_t));
+    sx = malloc((size_t)(m > 0 ? m : 1) * sizeof(double));
+    sy = malloc((size_t)(m > 0 ? m : 1) * sizeof(double));
+    sz = malloc((size_t)(m > 0 ? m : 1) * sizeof(double));
+    if (!member || !fill || !sx || !sy || !sz) goto done;
+    for (int64_t j = 0; j < m; j++) {
+        member[j] = clamp_index((test[a][j] - origin[a]) / cell, n_a) * n_c + clamp_index((test[c][j] - origin[c]) / cell, n_c);
+        starts[member[j] + 1]++;
+    }
+    for (int64_t i = 0; i < n_columns; i++) starts[i + 1] += starts[i];
+    for (int64_t j = 0; j < m; j++) fill[j] = starts[member[j]]++;
+    for (int64_t i = n_columns; i > 0; i--) starts[i] = starts[i - 1];
+    starts[0] = 0;
+    for (int64_t j = 0; j < m; j++) {
+        sx[fill[j]] = cx[j];
+        sy[fill[j]] = cy[j];
+        sz[fill[j]] = cz[j];
+    }
+    const double *sorted[3] = {sx, sy, sz};
+
+    const double half_height = height / 2.0;
+    for (int64_t g = 0; g < n; g++) {
+        const grasp_box *b = &boxes[g];
+        const double *r = rotations + 9 * g, *t = translations + 3 * g;
+        const double half_w = widths[g] / 2.0, outer_w = half_w + finger_width, depth = depths[g];
+        const double s_lo = b->centre[s] - b->extent[s], s_hi = b->centre[s] + b->extent[s];
+        int64_t a0 = clamp_index((b->centre[a] - b->extent[a] - origin[a]) / cell, n_a);
+        int64_t a1 = clamp_index((b->centre[a] + b->extent[a] - origin[a]) / cell, n_a);
+        int64_t c0 = clamp_index((b->centre[c] - b->extent[c] - origin[c]) / cell, n_c);
+        int64_t c1 = clamp_index((b->centre[c] + b->extent[c] - origin[c]) / cell, n_c);
+        int64_t inside_between = 0, inside_solid = 0;
+        for (int64_t i = a0; i <= a1; i++) {
+            for (int64_t j = starts[i * n_c + c0]; j < starts[i * n_c + c1 + 1]; j++) {
+                if (sorted[s][j] < s_lo || sorted[s][j] > s_hi) continue;
+                const double o0 = sx[j] - t[0], o1 = sy[j] - t[1], o2 = sz[j] - t[2];
+                /* p_g = R^T (p - t), each row as numpy's einsum sums it: k = 0, 1, 2 in order. */
+                const double zg = o0 * r[2] + o1 * r[5] + o2 * r[8];
+                if (!(fabs(zg) < half_height)) continue;
+                const double x = o0 * r[0] + o1 * r[3] + o2 * r[6];
+                const double abs_y = fabs(o0 * r[1] + o1 * r[4] + o2 * r[7]);
+                const int outer = abs_y < outer_w;
+                const int along_fingers = x > x_palm && x < depth;
+                const int fingers = outer && along_fingers && abs_y > half_w;
+                const int behind = outer && x > x_tail && x < x_palm;
+                inside_solid += fingers || behind;
+                inside_between += along_fingers && abs_y <= half_w;
+            }
+        }
+        between[g] = inside_between;
+        colliding[g] = inside_solid;
+    }
+    status = E3G_OK;
+
+done:
+    table_free(&table);
+    free(boxes);
+    free(touched);
+    free(points_column);
+    free(starts);
+    free(cx);
+    free(cy);
+    free(cz);
+    free(sx);
+    free(sy);
+    free(sz);
+    free(member);
+    free(fill);
+    return status;
+}
+
+/* Depth pixel (v, u) as a double, for the depth dtypes the service accepts. */
+static inline double depth_at(const void *depth, int dtype, int64_t index) {
+    switch (dtype) {
+        case 0: return (double)((const uint16_t *)depth)[index];
+        case 1: return (double)((const float *)depth)[index];
+        default: return ((const double *)depth)[index];
+    }
+}
+
+/*
+ * Weighted count of depth pixels inside each of b boxes (model.sensor_check.sensor_collisions).
+ *
+ * depth: (h, w) C-contiguous raw depth, dtype 0 = uint16, 1 = float32, 2 = float64; metres = raw * scale.
+ * Box i reads the pixel window u0[i] + stride[i] * (0 .. cols[i]), v0[i] + stride[i] * (0 .. rows[i]),
+ * keeps raw depths in [z_near[i], z_far[i]], back-projects them and tests low[i] < R_i^T (p - t_i) < high[i]
+ * (strictly, on all three axes); each pixel inside counts stride[i]^2.
+ */
+E3G_API int e3g_sensor_box_counts(const void *depth, int dtype, int64_t h, int64_t w, double scale, double fx,
+                                  double fy, double cx, double cy, int64_t b, const int64_t *u0, const int64_t *v0,
+                                  const int64_t *cols, const int64_t *rows, const int64_t *stride,
+                                  const double *z_near, const double *z_far, const double *rotations,
+                                  const double *translations, const double *low, const double *high,
+                                  double *counts) {
+    if (dtype < 0 || dtype > 2 || h < 0 || w < 0 || b < 0) return E3G_BAD_ARGUMENT;
+    for (int64_t i = 0; i < b; i++) {
+        const double *r = rotations + 9 * i, *t = translations + 3 * i, *lo = low + 3 * i, *hi = high + 3 * i;
+        const int64_t step = stride[i];
+        double inside = 0.0;
+        if (step < 1 || u0[i] < 0 || v0[i] < 0 || u0[i] + (cols[i] - 1) * step >= w || v0[i] + (rows[i] - 1) * step >= h) {
+            if (cols[i] > 0 && rows[i] > 0) return E3G_BAD_ARGUMENT;
+        }
+        for (int64_t row = 0; row < rows[i]; row++) {
+            const int64_t v = v0[i] + row * step;
+            for (int64_t col = 0; col < cols[i]; col++) {
+                const int64_t u = u0[i] + col * step;
+                const double raw = depth_at(depth, dtype, v * w + u);
+                if (!(raw >= z_near[i] && raw <= z_far[i])) continue;
+                const double z = raw * scale;
+                const double px = ((double)u - cx) / fx * z, py = ((double)v - cy) / fy * z;
+                const double o0 = px - t[0], o1 = py - t[1], o2 = z - t[2];
+                int in = 1;
+                for (int j = 0; j < 3 && in; j++) {
+                    const double local = o0 * r[j] + o1 * r[3 + j] + o2 * r[6 + j];
+                    in = local > lo[j] && local < hi[j];
+                }
+                if (in) inside += (double)(step * step);
+            }
+        }
+        counts[i] = inside;
+    }
+    return E3G_OK;
+}
