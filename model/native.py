@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["available", "grasp_collision_counts", "library_path", "sensor_box_counts"]
+__all__ = ["available", "depth_cloud", "grasp_collision_counts", "library_path", "sensor_box_counts"]
 
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
@@ -60,6 +60,11 @@ def _library() -> ctypes.CDLL | None:
         *[_F64] * 5,  # height, finger width, palm depth, palm thickness, approach distance
         _INTS, _INTS,  # between, colliding (out)
     ]  # fmt: skip
+    lib.e3g_depth_cloud.restype = ctypes.c_int64
+    lib.e3g_depth_cloud.argtypes = [
+        np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"), _I64, _I64, *[_F64] * 4,  # depth, h, w, K
+        _I64, *[_DOUBLES] * 3,  # capacity,  # x, y, z rows (out)
+    ]  # fmt: skip
     lib.e3g_sensor_box_counts.restype = ctypes.c_int
     lib.e3g_sensor_box_counts.argtypes = [
         ctypes.c_void_p, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
@@ -84,6 +89,26 @@ def _check(status: int, name: str) -> None:
         raise MemoryError(f"{name}: out of memory")
     if status != 0:
         raise ValueError(f"{name}: bad argument (status {status})")
+
+
+def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, float]) -> np.ndarray | None:
+    """(3, P) coordinate rows of the pixels with depth > 0, row-major, or None without the kernels.
+
+    Args:
+        depth_m: (H, W) float32 metric depth (other dtypes: None, the caller's numpy code runs).
+        intrinsics: fx, fy, cx, cy of ``depth_m``.
+    """
+    lib = _library()
+    if lib is None or depth_m.dtype != np.float32 or depth_m.ndim != 2:
+        return None
+    image = np.ascontiguousarray(depth_m)
+    h, w = image.shape
+    # Sized exactly (a cheap count first), so the rows are one contiguous (3, P) block.
+    rows = np.empty((3, int(np.count_nonzero(image > 0))), dtype=np.float64)
+    count = lib.e3g_depth_cloud(image, h, w, *map(float, intrinsics), rows.shape[1], rows[0], rows[1], rows[2])
+    if count != rows.shape[1]:
+        raise ValueError(f"e3g_depth_cloud: {count} points, {rows.shape[1]} expected")
+    return rows
 
 
 def grasp_collision_counts(

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model import native
 from model.antipodal import combine_scores, contact_scores
 from model.geometry import project_points
 from model.gripper import GripperGeometry, grasp_collisions
@@ -82,13 +83,17 @@ def observed_cloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: in
     ``depth > 0``: x = ((u − cx) / fx) · z is that function's left-to-right ``(u − cx) / fx * z``, with the
     per-column factor computed once. Returned as the transpose of a (3, P) array, so
     :func:`model.gripper.grasp_collisions` reads its coordinate rows without a copy (about 3x cheaper
-    than back-projecting every pixel and masking the (H, W, 3) map).
+    than back-projecting every pixel and masking the (H, W, 3) map). A float32 image goes through the
+    compiled loop of :mod:`model.native` where this install has it (the same values, one pass).
     """
     k = intrinsics
     if stride > 1:
         depth_m = depth_m[::stride, ::stride]
         # Pixel (i, j) of the subsampled image is pixel (stride·i, stride·j) of the original.
         k = CameraIntrinsics(k.fx / stride, k.fy / stride, k.cx / stride, k.cy / stride)
+    rows = native.depth_cloud(depth_m, (k.fx, k.fy, k.cx, k.cy))
+    if rows is not None:
+        return rows.T
     h, w = depth_m.shape
     valid = depth_m > 0
     z = depth_m.astype(np.float64)

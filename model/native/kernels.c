@@ -343,3 +343,27 @@ E3G_API int e3g_sensor_box_counts(const void *depth, int dtype, int64_t h, int64
     }
     return E3G_OK;
 }
+
+/*
+ * The valid points of a metric depth image, row-major (model.postprocess.observed_cloud): x = ray_u * z,
+ * y = ray_v * z with ray_u = (u - cx) / fx and ray_v = (v - cy) / fy, z = depth as a double; a pixel is
+ * valid when its depth is > 0. Writes at most capacity points into xs, ys, zs; returns how many are valid.
+ */
+E3G_API int64_t e3g_depth_cloud(const float *depth, int64_t h, int64_t w, double fx, double fy, double cx, double cy,
+                                int64_t capacity, double *xs, double *ys, double *zs) {
+    int64_t count = 0;
+    for (int64_t v = 0; v < h; v++) {
+        const double ray_v = ((double)v - cy) / fy;
+        for (int64_t u = 0; u < w; u++) {
+            const float d = depth[v * w + u];
+            if (!(d > 0.0f)) continue;
+            if (count == capacity) return count + 1; /* more than the caller counted */
+            const double z = (double)d;
+            xs[count] = ((double)u - cx) / fx * z;
+            ys[count] = ray_v * z;
+            zs[count] = z;
+            count++;
+        }
+    }
+    return count;
+}

@@ -249,3 +249,15 @@ def _record() -> None:
 if __name__ == "__main__":
     if "--record" in sys.argv:
         _record()
+
+
+@pytest.mark.parametrize("name", FRAMES)
+def test_compiled_back_projection_equals_numpy(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    prep = _prepared(name)
+    depth = prep.cloud_depth_m.copy()
+    depth[::7, ::5] = np.nan  # holes as NaN too, not only zeros
+    compiled = pp.observed_cloud(depth, prep.cloud_intrinsics)
+    monkeypatch.setattr(native, "_library", lambda: None)
+    reference = pp.observed_cloud(depth, prep.cloud_intrinsics)
+    assert len(reference) > 1000
+    np.testing.assert_array_equal(compiled, reference)
