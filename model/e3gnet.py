@@ -21,6 +21,7 @@ from torch import nn
 
 from model.config import E3GNetConfig
 from model.fpn import FPN
+from model.frozen_dense import DenseGraph, try_freeze
 from model.heatmap_heads import LocationHeatmapHead, RotationHeatmapHead
 from model.mobileone import MobileOneEncoder, reparameterize_model
 from model.preprocess import build_input
@@ -51,10 +52,15 @@ class E3GNet(nn.Module):
         self.regional_head = RotationHeatmapHead(d + 2, config.region)
         # The dense pass's compute dtype (model/precision.py sets bfloat16); its outputs are always float32.
         self.dense_dtype: torch.dtype = torch.float32
+        # A frozen TorchScript trace of the dense pass (freeze_dense), used where it is exact.
+        self._dense_graph: DenseGraph | None = None
 
     # ------------------------------------------------------------------ dense part
     def forward_dense(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """(B, 6, H, W) → dense head outputs at ``head_stride`` + ``features`` (P2, stride 4), float32."""
+        graph = self._dense_graph
+        if graph is not None and not self.training and self.dense_dtype == torch.float32 and graph.accepts(x):
+            return graph(x)
         if self.dense_dtype != torch.float32:
             x = x.to(self.dense_dtype)
         pyramid = self.fpn(self.encoder(x))
@@ -129,6 +135,21 @@ class E3GNet(nn.Module):
             **{f"center_{k}": v for k, v in centers.items()},
             **regional,
         }
+
+    def freeze_dense(self) -> E3GNet:
+        """Run later fp32 CPU inference of the dense pass as a frozen graph (:mod:`model.frozen_dense`).
+
+        Call it on the final, reparameterised eval-mode weights: the graph holds a copy of them, traced at
+        ``config.input``'s size. Where this torch cannot freeze it, the eager pass stays. Returns self.
+        """
+        self._dense_graph = None  # trace the eager pass, not a previous graph
+        self._dense_graph = try_freeze(self.eval(), self.config.input.height, self.config.input.width)
+        return self
+
+    def thaw_dense(self) -> E3GNet:
+        """Drop the frozen dense graph (eager mode again, e.g. before changing the weights). Returns self."""
+        self._dense_graph = None
+        return self
 
     def reparameterize(self) -> E3GNet:
         """Fold every MobileOne block into one conv (eval mode); returns self."""

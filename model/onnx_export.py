@@ -105,8 +105,9 @@ def _prepare(net: E3GNet) -> E3GNet:
     if not net.is_reparameterized:
         raise OnnxExportError("export needs the reparameterised network: call net.reparameterize() first")
     # Eval mode so BatchNorm (FPN/heads) exports as inference arithmetic; contiguous weights so the
-    # graph does not carry channels_last transposes the runtime would have to undo.
-    return net.eval().to(memory_format=torch.contiguous_format)
+    # graph does not carry channels_last transposes the runtime would have to undo. The export traces the
+    # eager dense pass, not a frozen TorchScript graph of it (model/frozen_dense.py).
+    return net.eval().to(memory_format=torch.contiguous_format).thaw_dense()
 
 
 def _export(module: nn.Module, example: torch.Tensor, dim_name: str, input_name: str,

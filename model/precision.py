@@ -127,6 +127,7 @@ def _use_bf16(detector: GraspDetector) -> GraspDetector:
     for part in (net.encoder, net.fpn, net.global_heads):
         part.to(torch.bfloat16)
     net.dense_dtype = torch.bfloat16
+    net.thaw_dense()  # the frozen fp32 graph would hold the float32 weights alongside
     return detector
 
 
