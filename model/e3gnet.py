@@ -59,7 +59,7 @@ class E3GNet(nn.Module):
     def forward_dense(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         """(B, 6, H, W) → dense head outputs at ``head_stride`` + ``features`` (P2, stride 4), float32."""
         graph = self._dense_graph
-        if graph is not None and not self.training and self.dense_dtype == torch.float32 and graph.accepts(x):
+        if graph is not None and not self.training and graph.dtype == self.dense_dtype and graph.accepts(x):
             return graph(x)
         if self.dense_dtype != torch.float32:
             x = x.to(self.dense_dtype)
@@ -137,7 +137,7 @@ class E3GNet(nn.Module):
         }
 
     def freeze_dense(self) -> E3GNet:
-        """Run later fp32 CPU inference of the dense pass as a frozen graph (:mod:`model.frozen_dense`).
+        """Run later CPU inference of the dense pass as a frozen graph (:mod:`model.frozen_dense`).
 
         Call it on the final, reparameterised eval-mode weights: the graph holds a copy of them, traced at
         ``config.input``'s size. Where this torch cannot freeze it, the eager pass stays. Returns self.

@@ -1,4 +1,4 @@
-"""E3GNet's dense pass as a frozen TorchScript graph, for fp32 inference on the CPU.
+"""E3GNet's dense pass as a frozen TorchScript graph, for fp32 and bf16 inference on the CPU.
 
 ``torch.jit.freeze`` of the traced dense pass (encoder → FPN → location heatmap head) folds the weights
 into the graph as constants, and with them oneDNN fuses each convolution with the ReLU after it and
@@ -12,9 +12,11 @@ take about 0.3 s, once, when the detector is built.
 Most of the gain is Python: eager mode pays one ``nn.Module`` call and one dispatch per convolution and
 per ReLU (~150 per frame), the graph runs them from C++.
 
-The graph is traced at the detector's input size and is used only where it is exact: eval mode, no
-autograd, float32 CPU input of that size, float32 dense weights (``--precision bf16`` switches the
-network back to eager bf16), and not while the network is itself being traced or exported.
+The graph is traced at the detector's input size and is used only where it stands for the eager pass:
+eval mode, no autograd, float32 CPU input of that size, the dense weights' dtype it was traced with
+(``--precision bf16`` traces again after converting them: 6.2 → 4.8 ms at 320×180, the bf16 arithmetic
+of oneDNN's fused kernels, within 0.07 of eager bf16 on the logits), and not while the network is
+itself being traced or exported.
 
 TorchScript is deprecated in favour of ``torch.compile``, which would need a C++ toolchain at start-up
 and tens of seconds of compiling (the cold-start budget is 5 s); the supported torch range is pinned in
@@ -65,6 +67,8 @@ class DenseGraph:
             self.graph = torch.jit.freeze(traced)
         self.keys = keys
         self.size = (height, width)
+        # The dense weights' dtype when traced (bf16 is traced after model/precision.py converts them).
+        self.dtype: torch.dtype = getattr(net, "dense_dtype", torch.float32)
 
     def __deepcopy__(self, memo: dict) -> DenseGraph:
         # The graph is immutable (its weights are constants): a copied network shares it, and a copy whose

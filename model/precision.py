@@ -127,7 +127,8 @@ def _use_bf16(detector: GraspDetector) -> GraspDetector:
     for part in (net.encoder, net.fpn, net.global_heads):
         part.to(torch.bfloat16)
     net.dense_dtype = torch.bfloat16
-    net.thaw_dense()  # the frozen fp32 graph would hold the float32 weights alongside
+    if detector.device.type == "cpu":
+        net.freeze_dense()  # again, on the bf16 weights (the fp32 graph would hold the float32 ones alongside)
     return detector
 
 
