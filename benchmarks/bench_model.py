@@ -3,7 +3,8 @@
 Protocol (DESIGN §6): a 1280×720 frame resized to the network input (default 640×360), batch 1 and
 batch N, ``--threads`` torch threads (default 2), median of ``--runs`` runs after ``--warmup`` runs.
 
-``--precision fp32|bf16|int8`` selects the dense pass's precision (``model/precision.py``).
+``--precision auto|fp32|bf16|int8`` selects the dense pass's precision (``model/precision.py``; auto, the
+default as in ``serve``, is bf16 on CPUs with native bf16, else fp32; the JSON names the one that ran).
 ``--sweep`` prints the cost table of the model card in one JSON object: total p50 against the input
 size and the number of regions, throughput against the batch size, peak RSS, the cold start of
 ``e3grasp serve`` to ``/readyz``, and, with ``--ap-data``, AP at each input size.
@@ -14,6 +15,7 @@ interleaved in the same process, on the benchmark frame (issue 13's A/B).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import platform
@@ -51,11 +53,21 @@ def count_macs(model: nn.Module, x: torch.Tensor) -> int:
             handles.append(m.register_forward_hook(conv_hook))
         elif isinstance(m, nn.Linear):
             handles.append(m.register_forward_hook(linear_hook))
-    with torch.inference_mode():
+    # Hooks need the module-by-module pass, not the frozen graph (model/frozen_dense.py).
+    eager = model.eager_dense() if hasattr(model, "eager_dense") else contextlib.nullcontext()
+    with torch.inference_mode(), eager:
         model.forward_dense(x)
     for h in handles:
         h.remove()
     return total
+
+
+def _ran_as(detector: GraspDetector) -> str:
+    """The precision the detector runs (``auto`` resolved): the ``+bf16`` / ``+int8`` of its model id."""
+    for precision in ("bf16", "int8"):
+        if detector.model_id.endswith(f"+{precision}"):
+            return precision
+    return "fp32"
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -85,7 +97,7 @@ def build_detector(args: argparse.Namespace, size: str | None = None, regions: i
         detector.model.config = detector.config = config
     return apply_precision(
         detector,
-        getattr(args, "precision", "fp32"),
+        getattr(args, "precision", "auto"),
         cache_dir=getattr(args, "precision_cache", None),
         data_root=getattr(args, "calibration_data", None),
     )
@@ -127,7 +139,7 @@ def run(args: argparse.Namespace, detector: GraspDetector | None = None) -> dict
         "input_size": [width, height],
         "source_frame": [1280, 720],
         "batch": args.batch,
-        "precision": getattr(args, "precision", "fp32"),
+        "precision": _ran_as(detector),
         "regions": detector.config.region.inference_regions,
         "threads": args.threads,
         "runs": args.runs,
@@ -159,7 +171,7 @@ def cold_start(args: argparse.Namespace, timeout_s: float = 120.0) -> dict[str, 
     from benchmarks.bench_service import LoopbackProcess
 
     argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1", "--num-threads", str(args.threads)]
-    argv += ["--log-level", "warning", "--precision", getattr(args, "precision", "fp32")]
+    argv += ["--log-level", "warning", "--precision", getattr(args, "precision", "auto")]
     argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
     argv += ["--input-size", args.size]
     t0 = time.perf_counter()
@@ -196,7 +208,10 @@ def average_precision(args: argparse.Namespace, detector: GraspDetector) -> dict
 def sweep(args: argparse.Namespace) -> dict[str, Any]:
     """The model card's cost table (see the module docstring)."""
     base = vars(args).copy()
-    table: dict[str, Any] = {"benchmark": "model-sweep", "precision": args.precision, "threads": args.threads}
+    from model.precision import resolve_precision
+
+    precision = resolve_precision(args.precision, getattr(args, "device", "cpu"))
+    table: dict[str, Any] = {"benchmark": "model-sweep", "precision": precision, "threads": args.threads}
 
     def one(**changes: Any) -> dict[str, Any]:
         ns = argparse.Namespace(**{**base, **changes})
@@ -339,7 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip
     p.add_argument("--onnx-dir", default=None, help="with --backend onnx: reuse (or write) the exported graphs here")
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32", help="dense-pass precision (model/precision.py)")
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="dense-pass precision (model/precision.py; auto: bf16 on CPUs with native bf16, else fp32)",
+    )
     p.add_argument("--precision-cache", default=None, help="int8: folder that caches the quantised graph")
     p.add_argument("--calibration-data", default=None, help="int8: dataset root whose train split calibrates")
     p.add_argument("--regions", type=int, default=None, help="region centres per frame (default: the model's)")

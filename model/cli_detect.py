@@ -89,8 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--precision",
         choices=PRECISIONS,
-        default="fp32",
-        help="dense-pass precision (model/precision.py): bf16 on AMX/AVX-512 BF16 CPUs, int8 via onnxruntime",
+        default="auto",
+        help="dense-pass precision (model/precision.py): auto = bf16 on CPUs with native bf16 (AMX/AVX-512 "
+        "BF16), else fp32; int8 via onnxruntime",
     )
     p.add_argument("--precision-cache", type=Path, default=None, help="int8: folder that caches the quantised graph")
     p.add_argument("--top-k", type=int, default=20)

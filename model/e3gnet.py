@@ -16,6 +16,9 @@ Shapes at the default 640×360 input (B frames, K regions, A = Nγ·Nβ anchors,
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 from torch import nn
 
@@ -145,6 +148,15 @@ class E3GNet(nn.Module):
         self._dense_graph = None  # trace the eager pass, not a previous graph
         self._dense_graph = try_freeze(self.eval(), self.config.input.height, self.config.input.width)
         return self
+
+    @contextlib.contextmanager
+    def eager_dense(self) -> Iterator[None]:
+        """Inside the block the dense pass runs eagerly, module by module (forward hooks see it)."""
+        graph, self._dense_graph = self._dense_graph, None
+        try:
+            yield
+        finally:
+            self._dense_graph = graph
 
     def thaw_dense(self) -> E3GNet:
         """Drop the frozen dense graph (eager mode again, e.g. before changing the weights). Returns self."""

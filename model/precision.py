@@ -1,4 +1,10 @@
-"""Reduced precision for E3GNet's dense pass: ``fp32`` (default), ``bf16`` and ``int8``.
+"""Reduced precision for E3GNet's dense pass: ``auto`` (the service's default), ``fp32``, ``bf16`` and ``int8``.
+
+- ``auto``: ``bf16`` on a CPU detector where oneDNN has native bfloat16 (:func:`bf16_supported`), else
+  ``fp32`` (:func:`resolve_precision`). Chosen by measurement (model card, "Precision and cost"): with the
+  shipped weights bf16 keeps synthetic AP (novel 29.48 vs 29.45, seen 24.19 vs 24.02) and the default's
+  real-frame verdicts (19/20 top-1, 177/200 top-10 good, as fp32) and halves the dense pass at 640×360.
+  The ``model_id`` says which ran (``+bf16``); ``--precision fp32`` gives the same answers on every host.
 
 - ``bf16``: the encoder, FPN and location heatmap head hold bfloat16 weights and run in bfloat16 (oneDNN;
   AMX on CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32,
@@ -38,9 +44,16 @@ from model.types import FrameRequest
 if TYPE_CHECKING:  # torch loads lazily: the CLIs import this module for its names before any model
     from model.detector import GraspDetector
 
-__all__ = ["PRECISIONS", "PrecisionError", "apply_precision", "bf16_supported", "calibration_frames"]
+__all__ = [
+    "PRECISIONS",
+    "PrecisionError",
+    "apply_precision",
+    "bf16_supported",
+    "calibration_frames",
+    "resolve_precision",
+]
 
-PRECISIONS = ("fp32", "bf16", "int8")
+PRECISIONS = ("auto", "fp32", "bf16", "int8")
 # The quantisation recipe is part of the file name, so a cached graph of another recipe is not reused.
 INT8_FILE = "e3gnet_dense_int8-pct-f12.onnx"
 # The first convolutions (stem and first stage: full resolution, next to the mixed-scale input channels
@@ -64,6 +77,17 @@ def bf16_supported() -> bool:
         return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):  # builds without oneDNN
         return False
+
+
+def resolve_precision(precision: str, device: str = "cpu", backend: str = "torch") -> str:
+    """The precision ``precision`` runs as: ``auto`` becomes ``bf16`` or ``fp32``, the others stay.
+
+    ``auto`` is ``bf16`` only for the torch backend on a CPU with native bfloat16 kernels: onnxruntime
+    (``--backend onnx``) and CUDA devices run the fp32 graph.
+    """
+    if precision != "auto":
+        return precision
+    return "bf16" if backend == "torch" and device == "cpu" and bf16_supported() else "fp32"
 
 
 def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRATION_FRAMES) -> list[FrameRequest]:
@@ -251,7 +275,7 @@ def apply_precision(
 
     Args:
         detector: a torch detector (``fp32`` leaves it as it is).
-        precision: one of :data:`PRECISIONS`.
+        precision: one of :data:`PRECISIONS` (``auto``: :func:`resolve_precision` for this detector).
         cache_dir: ``int8``: folder for the exported and quantised graphs (reused when they fit).
         data_root: ``int8``: dataset root whose train split calibrates the quantisation.
         threads: ``int8``: onnxruntime intra-op threads (default: torch's setting).
@@ -261,6 +285,9 @@ def apply_precision(
     """
     if precision not in PRECISIONS:
         raise PrecisionError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if precision == "auto":
+        backend = "torch" if hasattr(detector.model, "dense_dtype") else "onnx"
+        precision = resolve_precision(precision, detector.device.type, backend)
     if precision == "fp32":
         return detector
     if precision == "bf16":

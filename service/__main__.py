@@ -100,19 +100,23 @@ def load_backend(detector: Any, settings: ServiceSettings) -> Any:
     """Switch the detector to the configured network runtime (``--backend onnx``: onnxruntime) and precision.
 
     ``--precision bf16|int8`` (``model/precision.py``) applies to the torch backend; int8's quantised graph
-    is cached in ``--onnx-dir`` when one is given.
+    is cached in ``--onnx-dir`` when one is given. ``auto`` (the default) is bf16 on a CPU with native
+    bfloat16 and the torch backend, else fp32.
 
     Raises:
         WeightsLoadError: the ONNX graphs are missing, unreadable or do not fit the model.
     """
-    if settings.precision != "fp32":
+    from model.precision import resolve_precision
+
+    precision = resolve_precision(settings.precision, settings.device, settings.backend)
+    if precision != "fp32":
         from model.precision import PrecisionError, apply_precision
 
         cache = Path(settings.onnx_dir) if settings.onnx_dir else None
         try:
-            return apply_precision(detector, settings.precision, cache_dir=cache, threads=settings.num_threads)
+            return apply_precision(detector, precision, cache_dir=cache, threads=settings.num_threads)
         except PrecisionError as err:
-            raise WeightsLoadError(f"precision {settings.precision}: {err}") from err
+            raise WeightsLoadError(f"precision {precision}: {err}") from err
     if settings.backend != "onnx":
         return detector
     from model.onnx_backend import OnnxBackendError, use_onnx_backend

@@ -43,8 +43,10 @@ class ServiceSettings(BaseSettings):
     onnx_dir: str | None = Field(
         None, description="--backend onnx: folder of exported graphs (exported there at start-up when empty)"
     )
-    precision: Literal["fp32", "bf16", "int8"] = Field(
-        "fp32", description="dense-pass precision: fp32, bf16 (AMX/AVX-512 BF16 CPUs) or int8 (onnxruntime, CPU)"
+    precision: Literal["auto", "fp32", "bf16", "int8"] = Field(
+        "auto",
+        description="dense-pass precision: auto (bf16 on CPUs with native bf16, else fp32), fp32, bf16 "
+        "(AMX/AVX-512 BF16 CPUs) or int8 (onnxruntime, CPU)",
     )
     max_batch_size: int = Field(4, ge=1, le=64, description="most frames per network call")
     max_delay_ms: float = Field(
@@ -115,7 +117,7 @@ class ServiceSettings(BaseSettings):
             raise ValueError("api_key must not be empty (unset it to disable the check)")
         if self.backend == "onnx" and self.device != "cpu":
             raise ValueError("backend onnx runs on the CPU; use device cpu or backend torch")
-        if self.precision != "fp32" and self.backend == "onnx":
+        if self.precision in ("bf16", "int8") and self.backend == "onnx":
             raise ValueError("precision bf16/int8 applies to backend torch (int8 brings its own onnxruntime graph)")
         if self.precision == "int8" and self.device != "cpu":
             raise ValueError("precision int8 runs on the CPU; use device cpu")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import cv2
@@ -10,6 +11,11 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+# Every server a test starts (and every ServiceSettings it parses) runs fp32, whatever the CPU: the default
+# precision "auto" is bf16 on CPUs with native bf16 and would make results depend on the CI host.
+# tests/model/test_precision.py tests "auto" itself; the image test runs the container's own default.
+os.environ.setdefault("E3GRASP_PRECISION", "fp32")
 REAL_DATA = REPO.parent / "shared" / "data" / "real"
 
 

@@ -19,6 +19,7 @@ import os
 import socket
 import subprocess
 import sys
+import sysconfig
 import tarfile
 import time
 import zipfile
@@ -36,8 +37,12 @@ VERSION = e3grasp.__version__
 SAMPLE = REPO / "samples" / "scene_0000"
 WEIGHTS = REPO / "model" / "weights" / "e3gnet-s0.safetensors"
 MODEL_ID = f"e3gnet-s0@{hashlib.sha256(WEIGHTS.read_bytes()).hexdigest()[:12]}"
+# The server wheel carries the compiled post-processing loops (model/native/kernels.c): a platform wheel.
+PLATFORM_TAG = "cp{0}{1}-cp{0}{1}-{2}".format(
+    *sys.version_info[:2], sysconfig.get_platform().replace("-", "_").replace(".", "_")
+)
 ARTIFACTS = {
-    "server_wheel": f"e3grasp-{VERSION}-py3-none-any.whl",
+    "server_wheel": f"e3grasp-{VERSION}-{PLATFORM_TAG}.whl",
     "server_sdist": f"e3grasp-{VERSION}.tar.gz",
     "client_wheel": f"e3grasp_client-{VERSION}-py3-none-any.whl",
     "client_sdist": f"e3grasp_client-{VERSION}.tar.gz",
@@ -155,6 +160,7 @@ def test_dist_carries_weights_model_card_and_samples(dist: dict[str, Path]) -> N
     with zipfile.ZipFile(dist["server_wheel"]) as wheel:
         names = set(wheel.namelist())
         assert set(SHIPPED) <= names, sorted(set(SHIPPED) - names)
+        assert [n for n in names if n.startswith("model/_kernels") and n.endswith(".so")], "no compiled kernels"
         assert wheel.read("model/weights/e3gnet-s0.safetensors") == WEIGHTS.read_bytes()
         metadata = wheel.read(f"e3grasp-{VERSION}.dist-info/METADATA").decode()
     assert f"\nVersion: {VERSION}\n" in metadata and "\nRequires-Dist: scipy>=1.10\n" in metadata
@@ -162,6 +168,7 @@ def test_dist_carries_weights_model_card_and_samples(dist: dict[str, Path]) -> N
         members = set(sdist.getnames())
     assert {f"e3grasp-{VERSION}/{name}" for name in SHIPPED} <= members
     assert f"e3grasp-{VERSION}/pyproject.toml" in members
+    assert f"e3grasp-{VERSION}/model/native/kernels.c" in members
     with zipfile.ZipFile(dist["client_wheel"]) as wheel:
         names = set(wheel.namelist())
         metadata = wheel.read(f"e3grasp_client-{VERSION}.dist-info/METADATA").decode()
@@ -187,7 +194,8 @@ def test_server_wheel_detects_on_its_bundled_sample(server_venv: Path, tmp_path:
     cmd += ["--top-k", "5", "--output", str(out)]
     _run(cmd, cwd=tmp_path)
     result = json.loads(out.read_text())
-    assert result["model_id"] == MODEL_ID  # the weights the wheel carries, not a random init
+    # The weights the wheel carries, not a random init (+bf16 where the default precision "auto" runs bf16).
+    assert result["model_id"] in (MODEL_ID, f"{MODEL_ID}+bf16")
     assert 1 <= len(result["grasps"]) <= 5
     positions = np.array([g["position"] for g in result["grasps"]])
     assert np.isfinite(positions).all() and (positions[:, 2] > 0).all()

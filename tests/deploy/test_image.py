@@ -69,11 +69,12 @@ REFERENCE = f"""
 import hashlib, json, pathlib, torch, e3grasp
 from model.cli_detect import read_depth, read_intrinsics, read_rgb
 from model.detector import GraspDetector
+from model.precision import apply_precision
 from model.types import DetectOptions
 torch.set_num_threads(1)
 sample = pathlib.Path(e3grasp.__file__).parent / "samples" / "scene_0000"
 k = read_intrinsics(sample / "intrinsics.json")
-detector = GraspDetector.from_weights()
+detector = apply_precision(GraspDetector.from_weights(), "auto")  # the server's default precision
 result = detector.detect(read_rgb(sample / "rgb.png"), read_depth(sample / "depth.png"), k,
                          k.get("depth_scale", 0.001), DetectOptions(max_grasps={TOP_K}))
 g = result.grasps

@@ -45,3 +45,17 @@ def test_copies_share_the_graph_and_the_export_thaws_it() -> None:
     twin = copy.deepcopy(net)
     assert twin._dense_graph is net._dense_graph
     assert twin.thaw_dense()._dense_graph is None and net._dense_graph is not None
+
+
+def test_eager_dense_runs_the_modules_for_forward_hooks() -> None:
+    net = _detector().model
+    calls: list[str] = []
+    handle = net.encoder.register_forward_hook(lambda *_: calls.append("encoder"))
+    x = torch.rand(1, 6, 96, 160)
+    with torch.inference_mode():
+        net.forward_dense(x)
+        assert calls == []  # the frozen graph runs no module
+        with net.eager_dense():
+            net.forward_dense(x)
+    handle.remove()
+    assert calls == ["encoder"] and net._dense_graph is not None

@@ -12,7 +12,15 @@ import torch
 from benchmarks.frames import tabletop_frame
 from model.cli_detect import build_parser
 from model.detector import GraspDetector
-from model.precision import INT8_FILE, PRECISIONS, PrecisionError, apply_precision, bf16_supported, calibration_frames
+from model.precision import (
+    INT8_FILE,
+    PRECISIONS,
+    PrecisionError,
+    apply_precision,
+    bf16_supported,
+    calibration_frames,
+    resolve_precision,
+)
 from model.types import FrameRequest
 
 pytestmark = pytest.mark.filterwarnings("ignore:.*LeafSpec.*:FutureWarning")
@@ -117,4 +125,25 @@ def test_flags_exist_on_detect_serve_and_bench() -> None:
     with pytest.raises(ValueError, match="precision"):
         parse_settings(["--random-init", "--precision", "int8", "--backend", "onnx"])
     assert bench_parser().parse_args(["--precision", "bf16"]).precision == "bf16"
-    assert set(PRECISIONS) == {"fp32", "bf16", "int8"}
+    assert set(PRECISIONS) == {"auto", "fp32", "bf16", "int8"}
+    # auto is the default of serve, detect and bench model (tests/conftest.py pins the test servers to fp32).
+    assert build_parser().parse_args(["--rgb", "a", "--depth", "b", "--intrinsics", "c"]).precision == "auto"
+    assert bench_parser().parse_args([]).precision == "auto"
+
+
+def test_auto_is_bf16_exactly_where_the_cpu_has_native_bf16(monkeypatch: pytest.MonkeyPatch) -> None:
+    from service.__main__ import load_backend
+    from service.config import parse_settings
+
+    monkeypatch.delenv("E3GRASP_PRECISION", raising=False)
+    settings = parse_settings(["--random-init"])
+    assert settings.precision == "auto"
+    detector = load_backend(_detector(), settings)
+    expected = "bf16" if bf16_supported() else "fp32"
+    assert detector.model_id.endswith("+bf16") == (expected == "bf16")
+    assert resolve_precision("auto") == expected
+    # onnxruntime and CUDA run fp32; explicit precisions pass through.
+    assert resolve_precision("auto", backend="onnx") == resolve_precision("auto", device="cuda") == "fp32"
+    assert [resolve_precision(p) for p in ("fp32", "bf16", "int8")] == ["fp32", "bf16", "int8"]
+    onnx_settings = parse_settings(["--random-init", "--backend", "onnx"])  # auto with onnx is not an error
+    assert onnx_settings.precision == "auto"
