@@ -1,6 +1,6 @@
 """The compiled post-processing loops (``model/native/kernels.c``), when this install has them.
 
-pip compiles the C file into ``model/_kernels*.so`` where it installs the package (an optional setuptools
+pip compiles the C file into ``model/native/_kernels*.so`` where it installs the package (an optional setuptools
 extension: an install without a C compiler still works). Each kernel returns exactly what its numpy twin
 returns (the tests compare them on recorded candidates); the numpy code is the reference and the fallback.
 
@@ -32,8 +32,8 @@ _DEPTH_CODES = {np.dtype(np.uint16): 0, np.dtype(np.float32): 1, np.dtype(np.flo
 
 
 def library_path() -> Path | None:
-    """The built library next to this module (``_kernels`` + an extension suffix), or None."""
-    here = Path(__file__).resolve().parent
+    """The built library beside its source (``model/native/_kernels`` + an extension suffix), or None."""
+    here = Path(__file__).resolve().parent / "native"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         candidate = here / f"_kernels{suffix}"
         if candidate.is_file():

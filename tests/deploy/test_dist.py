@@ -160,7 +160,7 @@ def test_dist_carries_weights_model_card_and_samples(dist: dict[str, Path]) -> N
     with zipfile.ZipFile(dist["server_wheel"]) as wheel:
         names = set(wheel.namelist())
         assert set(SHIPPED) <= names, sorted(set(SHIPPED) - names)
-        assert [n for n in names if n.startswith("model/_kernels") and n.endswith(".so")], "no compiled kernels"
+        assert [n for n in names if n.startswith("model/native/_kernels") and n.endswith(".so")], "no compiled kernels"
         assert wheel.read("model/weights/e3gnet-s0.safetensors") == WEIGHTS.read_bytes()
         metadata = wheel.read(f"e3grasp-{VERSION}.dist-info/METADATA").decode()
     assert f"\nVersion: {VERSION}\n" in metadata and "\nRequires-Dist: scipy>=1.10\n" in metadata

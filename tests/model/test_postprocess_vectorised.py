@@ -104,7 +104,10 @@ def _assert_same(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry, 
 
 def test_the_compiled_kernels_are_built() -> None:
     """``make setup`` compiles model/native/kernels.c: the equivalence tests above must exercise it."""
-    assert native.available(), f"model/_kernels*.so missing or not loadable (found: {native.library_path()})"
+    assert native.available(), f"model/native/_kernels*.so missing or not loadable (found: {native.library_path()})"
+    # It is no Python module: it lies in a folder that is no package, where importing every module skips it.
+    path = native.library_path()
+    assert path is not None and not (path.parent / "__init__.py").exists()
 
 
 @pytest.mark.parametrize("name", FRAMES)
