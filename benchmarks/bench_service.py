@@ -110,6 +110,7 @@ class ServeProcess(LoopbackProcess):
         argv += ["--max-batch-size", str(max_batch_size), "--max-delay-ms", str(max_delay_ms)]
         argv += ["--num-threads", str(args.threads), "--device", args.device, "--log-level", "warning"]
         argv += ["--max-queue-size", "256", "--input-size", args.size, "--shared-memory"]
+        argv += ["--precision", getattr(args, "precision", "auto")]
         argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
         super().__init__(argv)
 
@@ -155,12 +156,16 @@ def build_detector(args: argparse.Namespace) -> Any:
     import torch
 
     from model.detector import GraspDetector
+    from model.precision import apply_precision
 
     torch.set_num_threads(args.threads)
     w, h = (int(x) for x in args.size.lower().split("x"))
     if args.weights:
-        return GraspDetector.from_weights(args.weights, device=args.device, input_size=(w, h))
-    return GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
+        detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=(w, h))
+    else:
+        detector = GraspDetector.random_init(args.variant, device=args.device, input_size=(w, h))
+    # The precision the servers run (their default is auto), so in_process is the same network.
+    return apply_precision(detector, getattr(args, "precision", "auto"))
 
 
 class FloorProcess(LoopbackProcess):
@@ -357,6 +362,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", default="640x360", help="network input WxH")
     p.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     p.add_argument("--threads", type=int, default=2, help="torch threads (server and in-process)")
+    p.add_argument(
+        "--precision",
+        choices=("auto", "fp32", "bf16"),
+        default="auto",
+        help="dense-pass precision of the servers and the in-process detector (auto: as `serve`)",
+    )
     p.add_argument("--runs", type=int, default=30, help="timed requests per path")
     p.add_argument("--warmup", type=int, default=3)
     p.add_argument("--concurrency", default="1,4,16", help="throughput levels")
