@@ -27,6 +27,8 @@ __all__ = ["available", "depth_cloud", "grasp_collision_counts", "library_path",
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
 _I64, _F64 = ctypes.c_int64, ctypes.c_double
+# e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
+_TOO_LARGE = 3
 # Depth dtypes e3g_sensor_box_counts reads, by its dtype code.
 _DEPTH_CODES = {np.dtype(np.uint16): 0, np.dtype(np.float32): 1, np.dtype(np.float64): 2}
 
@@ -122,7 +124,8 @@ def grasp_collision_counts(
     depths: np.ndarray,
     geometry: tuple[float, float, float, float, float],
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(points between the fingers, points inside the gripper) per grasp, or None without the kernels.
+    """(points between the fingers, points inside the gripper) per grasp, or None without the kernels
+    (or for a cloud so spread out that its column grid would not fit; the numpy passes take it).
 
     Args:
         columns: (3, P) finite cloud coordinates; ``origin`` is their per-axis minimum, ``spread`` max − min.
@@ -143,6 +146,8 @@ def grasp_collision_counts(
         _doubles(rotations), _doubles(translations), _doubles(widths), _doubles(depths), n,
         *(float(value) for value in geometry), between, colliding,
     )  # fmt: skip
+    if status == _TOO_LARGE:  # a cloud spread over tens of metres: the numpy passes take it
+        return None
     _check(status, "e3g_grasp_collisions")
     return between, colliding
 

@@ -27,6 +27,12 @@
 #define E3G_OK 0
 #define E3G_NO_MEMORY 1
 #define E3G_BAD_ARGUMENT 2
+/* The cloud's extent needs a larger grid than this library builds: the caller runs its numpy twin. */
+#define E3G_TOO_LARGE 3
+
+/* At most this many columns (a few MB of index) and voxel keys well inside int64. */
+#define MAX_COLUMNS (1LL << 24)
+#define MAX_VOXEL_KEYS 4.0e18
 
 /* Columns of the spatial index: this many voxels (or COLUMN_M without voxels) on a side. */
 #define COLUMN_VOXELS 4
@@ -128,6 +134,12 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     a = s == 0 ? 1 : 0;
     c = 3 - s - a;
     const double cell = voxel_size > 0.0 ? COLUMN_VOXELS * voxel_size : COLUMN_M;
+    /* Checked in double before any integer conversion (also refuses NaN extents). */
+    if (!((spread[a] / cell + 2.0) * (spread[c] / cell + 2.0) <= (double)MAX_COLUMNS)) return E3G_TOO_LARGE;
+    if (voxel_size > 0.0 && !((spread[0] / voxel_size + 1.0) * (spread[1] / voxel_size + 1.0) *
+                                  (spread[2] / voxel_size + 1.0) <= MAX_VOXEL_KEYS)) {
+        return E3G_TOO_LARGE;
+    }
     /* With voxels a point's column is its voxel cell / COLUMN_VOXELS: the grid must hold the largest. */
     const int64_t n_a = voxel_size > 0.0 ? (int64_t)(spread[a] / voxel_size) / COLUMN_VOXELS + 1
                                          : (int64_t)(spread[a] / cell) + 1;

@@ -264,3 +264,18 @@ def test_compiled_back_projection_equals_numpy(name: str, monkeypatch: pytest.Mo
     reference = pp.observed_cloud(depth, prep.cloud_intrinsics)
     assert len(reference) > 1000
     np.testing.assert_array_equal(compiled, reference)
+
+
+def test_a_cloud_spread_over_100_m_falls_back_to_numpy() -> None:
+    """The compiled loop refuses column grids above 2^24 cells (status TOO_LARGE); the numpy passes answer."""
+    plane = np.column_stack([np.linspace(-0.1, 0.1, 400), np.zeros(400), np.full(400, 0.5)])
+    far = np.array([[50.0, 50.0, 0.5], [-50.0, -50.0, 3.0]])  # (100 m / 2 cm)^2 = 25 M columns
+    grasps = _top(_recorded(FRAMES[0]), 20)
+    cloud = np.concatenate([plane, far])
+    rows = np.ascontiguousarray(cloud.T)
+    low, high = rows.min(axis=1), rows.max(axis=1)
+    assert native.grasp_collision_counts(
+        rows, low, high - low, 0.005, grasps.rotations, grasps.translations, grasps.widths, grasps.depths,
+        (0.02, 0.01, 0.02, 0.01, 0.05),
+    ) is None  # fmt: skip
+    _assert_same(cloud, grasps, SERVICE_GRIPPER, voxel_size=0.005)
