@@ -108,6 +108,8 @@ def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, floa
     # Sized exactly (a cheap count first), so the rows are one contiguous (3, P) block.
     rows = np.empty((3, int(np.count_nonzero(image > 0))), dtype=np.float64)
     count = lib.e3g_depth_cloud(image, h, w, *map(float, intrinsics), rows.shape[1], rows[0], rows[1], rows[2])
+    if count < 0:
+        raise MemoryError("e3g_depth_cloud: out of memory")
     if count != rows.shape[1]:
         raise ValueError(f"e3g_depth_cloud: {count} points, {rows.shape[1]} expected")
     return rows

@@ -154,7 +154,7 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     int64_t *points_column = malloc((size_t)p * sizeof(int64_t));
     int64_t *starts = calloc((size_t)n_columns + 1, sizeof(int64_t));
     double *cx = NULL, *cy = NULL, *cz = NULL, *sx = NULL, *sy = NULL, *sz = NULL;
-    int64_t *member = NULL, *fill = NULL;
+    int64_t *member = NULL, *fill = NULL, *cells_a = NULL, *cells_c = NULL;
     voxel_table table = {NULL, NULL, 0};
     if (!boxes || !touched || !points_column || !starts) goto done;
 
@@ -172,47 +172,50 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     /* The points to test: the centroids of the voxels in touched columns, or the raw points there. */
     int64_t m = 0;
     if (voxel_size > 0.0) {
-        /* Cells as model.gripper._voxel_centroids computes them; columns are whole voxels. */
-        const int64_t dims1 = (int64_t)(spread[1] / voxel_size) + 1, dims2 = (int64_t)(spread[2] / voxel_size) + 1;
+        /* Cells as model.gripper._voxel_centroids computes them; columns are whole voxels. The cells along
+         * a and c are kept from the first pass (one division each per point, not two). */
+        const int64_t dims[3] = {(int64_t)(spread[0] / voxel_size) + 1, (int64_t)(spread[1] / voxel_size) + 1,
+                                 (int64_t)(spread[2] / voxel_size) + 1};
         int64_t kept = 0;
+        cells_a = malloc((size_t)p * sizeof(int64_t));
+        cells_c = malloc((size_t)p * sizeof(int64_t));
+        if (!cells_a || !cells_c) goto done;
         for (int64_t i = 0; i < p; i++) {
-            int64_t ca = (int64_t)((coords[a][i] - origin[a]) / voxel_size);
-            int64_t cc = (int64_t)((coords[c][i] - origin[c]) / voxel_size);
-            int64_t column = (ca / COLUMN_VOXELS) * n_c + cc / COLUMN_VOXELS;
+            const int64_t ca = (int64_t)((coords[a][i] - origin[a]) / voxel_size);
+            const int64_t cc = (int64_t)((coords[c][i] - origin[c]) / voxel_size);
+            const int64_t column = (ca / COLUMN_VOXELS) * n_c + cc / COLUMN_VOXELS;
+            cells_a[i] = ca;
+            cells_c[i] = cc;
             points_column[i] = touched[column] ? column : -1;
             kept += touched[column];
         }
         if (table_init(&table, kept) != E3G_OK) goto done;
-        int64_t *voxel_of = malloc((size_t)(kept > 0 ? kept : 1) * sizeof(int64_t));
         int64_t *counts = calloc((size_t)(kept > 0 ? kept : 1), sizeof(int64_t));
         cx = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
         cy = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
         cz = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
-        if (!voxel_of || !counts || !cx || !cy || !cz) {
-            free(voxel_of);
+        if (!counts || !cx || !cy || !cz) {
             free(counts);
             goto done;
         }
-        int64_t k = 0;
         for (int64_t i = 0; i < p; i++) {
             if (points_column[i] < 0) continue;
-            int64_t c0 = (int64_t)((xs[i] - origin[0]) / voxel_size);
-            int64_t c1 = (int64_t)((ys[i] - origin[1]) / voxel_size);
-            int64_t c2 = (int64_t)((zs[i] - origin[2]) / voxel_size);
-            int64_t v = table_slot(&table, (c0 * dims1 + c1) * dims2 + c2, &m);
+            int64_t cell[3];
+            cell[a] = cells_a[i];
+            cell[c] = cells_c[i];
+            cell[s] = (int64_t)((coords[s][i] - origin[s]) / voxel_size);
+            const int64_t v = table_slot(&table, (cell[0] * dims[1] + cell[1]) * dims[2] + cell[2], &m);
             /* Sums in point order, as np.bincount adds its weights. */
             cx[v] += xs[i];
             cy[v] += ys[i];
             cz[v] += zs[i];
             counts[v]++;
-            voxel_of[k++] = v;
         }
         for (int64_t v = 0; v < m; v++) {
             cx[v] /= (double)counts[v];
             cy[v] /= (double)counts[v];
             cz[v] /= (double)counts[v];
         }
-        free(voxel_of);
         free(counts);
     } else {
         cx = malloc((size_t)p * sizeof(double));
@@ -300,6 +303,8 @@ done:
     free(sz);
     free(member);
     free(fill);
+    free(cells_a);
+    free(cells_c);
     return status;
 }
 
@@ -359,23 +364,32 @@ E3G_API int e3g_sensor_box_counts(const void *depth, int dtype, int64_t h, int64
 /*
  * The valid points of a metric depth image, row-major (model.postprocess.observed_cloud): x = ray_u * z,
  * y = ray_v * z with ray_u = (u - cx) / fx and ray_v = (v - cy) / fy, z = depth as a double; a pixel is
- * valid when its depth is > 0. Writes at most capacity points into xs, ys, zs; returns how many are valid.
+ * valid when its depth is > 0. Writes at most capacity points into xs, ys, zs; returns how many it wrote
+ * (capacity + 1 when there are more valid pixels than that), or -1 when out of memory.
  */
 E3G_API int64_t e3g_depth_cloud(const float *depth, int64_t h, int64_t w, double fx, double fy, double cx, double cy,
                                 int64_t capacity, double *xs, double *ys, double *zs) {
     int64_t count = 0;
-    for (int64_t v = 0; v < h; v++) {
+    /* The per-column ray, as numpy's (arange(w) - cx) / fx computes it once per column. */
+    double *ray_u = malloc((size_t)(w > 0 ? w : 1) * sizeof(double));
+    if (!ray_u) return -1;
+    for (int64_t u = 0; u < w; u++) ray_u[u] = ((double)u - cx) / fx;
+    for (int64_t v = 0; v < h && count <= capacity; v++) {
         const double ray_v = ((double)v - cy) / fy;
         for (int64_t u = 0; u < w; u++) {
             const float d = depth[v * w + u];
             if (!(d > 0.0f)) continue;
-            if (count == capacity) return count + 1; /* more than the caller counted */
+            if (count == capacity) { /* more than the caller counted */
+                count++;
+                break;
+            }
             const double z = (double)d;
-            xs[count] = ((double)u - cx) / fx * z;
+            xs[count] = ray_u[u] * z;
             ys[count] = ray_v * z;
             zs[count] = z;
             count++;
         }
     }
+    free(ray_u);
     return count;
 }
