@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["available", "depth_cloud", "grasp_collision_counts", "library_path", "sensor_box_counts"]
+__all__ = ["area_downsample", "available", "depth_cloud", "grasp_collision_counts", "library_path", "sensor_box_counts"]
 
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
@@ -67,6 +67,8 @@ def _library() -> ctypes.CDLL | None:
         np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"), _I64, _I64, *[_F64] * 4,  # depth, h, w, K
         _I64, *[_DOUBLES] * 3,  # capacity,  # x, y, z rows (out)
     ]  # fmt: skip
+    lib.e3g_area_downsample_u8.restype = ctypes.c_int
+    lib.e3g_area_downsample_u8.argtypes = [ctypes.c_void_p, _I64, _I64, _I64, _I64, ctypes.c_void_p]
     lib.e3g_sensor_box_counts.restype = ctypes.c_int
     lib.e3g_sensor_box_counts.argtypes = [
         ctypes.c_void_p, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
@@ -91,6 +93,25 @@ def _check(status: int, name: str) -> None:
         raise MemoryError(f"{name}: out of memory")
     if status != 0:
         raise ValueError(f"{name}: bad argument (status {status})")
+
+
+def area_downsample(image: np.ndarray, factor: int) -> np.ndarray | None:
+    """``cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)``, or None.
+
+    The same bytes as OpenCV for a uint8 (H, W, C) image whose sides are multiples of ``factor`` (its
+    rounding: half up for 2, ties to even otherwise), about 1.5x faster for 1280x720 -> 320x180. None
+    without the kernels or for any other input (the caller runs OpenCV).
+    """
+    lib = _library()
+    if lib is None or image.dtype != np.uint8 or image.ndim != 3 or factor < 2 or factor > 256:
+        return None
+    h, w, channels = image.shape
+    if h % factor or w % factor:
+        return None
+    source = np.ascontiguousarray(image)
+    out = np.empty((h // factor, w // factor, channels), dtype=np.uint8)
+    _check(lib.e3g_area_downsample_u8(source.ctypes.data, h, w, channels, factor, out.ctypes.data), "area_downsample")
+    return out
 
 
 def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, float]) -> np.ndarray | None:

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import torch
 
+from model import native
 from model.config import InputConfig
 from model.geometry import ray_grid
 from model.postprocess import check_source_mask_shapes
@@ -123,7 +124,12 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     sx, sy = config.width / w, config.height / h
     if (w, h) != (config.width, config.height):
         interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
-        rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
+        factor = w // config.width
+        rgb_n = None
+        if interp == cv2.INTER_AREA and factor * config.width == w and factor * config.height == h:
+            rgb_n = native.area_downsample(rgb, factor)  # OpenCV's bytes for an integer scale, faster
+        if rgb_n is None:
+            rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
         # Nearest keeps invalid zeros from being averaged into fake surfaces; resizing the raw depth
         # first makes every later pass run on network-size arrays.
         raw = depth if depth.dtype != np.uint32 else depth.astype(np.float64)

@@ -393,3 +393,55 @@ E3G_API int64_t e3g_depth_cloud(const float *depth, int64_t h, int64_t w, double
     free(ray_u);
     return count;
 }
+
+/*
+ * Integer-factor area downsampling of a (h, w, channels) uint8 image, as OpenCV's cv2.resize(...,
+ * INTER_AREA) computes it for an exact integer scale f on both axes (model.preprocess.prepare_frame):
+ * each output value is the sum of its f x f input block, divided with OpenCV's rounding: (sum + 2) >> 2
+ * for f = 2 (its SIMD path), else the nearest integer (ties to even) of sum * (1.0f / f^2) in float.
+ * dst is (h / f, w / f, channels); h and w must be multiples of f.
+ */
+E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int64_t channels, int64_t f,
+                                   uint8_t *dst) {
+    if (f < 1 || channels < 1 || h < 0 || w < 0 || h % f != 0 || w % f != 0 || f > 256) return E3G_BAD_ARGUMENT; /* f rows of 255 fit uint16 */
+    const int64_t oh = h / f, ow = w / f, row_values = ow * channels;
+    uint32_t *acc = malloc((size_t)(row_values > 0 ? row_values : 1) * sizeof(uint32_t));
+    if (!acc) return E3G_NO_MEMORY;
+    const float scale = 1.0f / (float)(f * f);
+    const int64_t in_values = w * channels;
+    /* Sums of f rows, value by value (contiguous: the compiler vectorises it), then of f pixels. */
+    uint16_t *rows = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
+    if (!rows) {
+        free(acc);
+        return E3G_NO_MEMORY;
+    }
+    for (int64_t oy = 0; oy < oh; oy++) {
+        const uint8_t *first = src + oy * f * in_values;
+        for (int64_t i = 0; i < in_values; i++) rows[i] = first[i];
+        for (int64_t dy = 1; dy < f; dy++) {
+            const uint8_t *row = first + dy * in_values;
+            for (int64_t i = 0; i < in_values; i++) rows[i] = (uint16_t)(rows[i] + row[i]);
+        }
+        for (int64_t ox = 0; ox < ow; ox++) {
+            const uint16_t *block = rows + ox * f * channels;
+            uint32_t *out = acc + ox * channels;
+            for (int64_t ch = 0; ch < channels; ch++) {
+                uint32_t sum = 0;
+                for (int64_t dx = 0; dx < f; dx++) sum += block[dx * channels + ch];
+                out[ch] = sum;
+            }
+        }
+        uint8_t *target = dst + oy * row_values;
+        if (f == 2) {
+            for (int64_t i = 0; i < row_values; i++) target[i] = (uint8_t)((acc[i] + 2) >> 2);
+        } else {
+            for (int64_t i = 0; i < row_values; i++) {
+                const long q = lrintf((float)acc[i] * scale);
+                target[i] = (uint8_t)(q > 255 ? 255 : q);
+            }
+        }
+    }
+    free(rows);
+    free(acc);
+    return E3G_OK;
+}

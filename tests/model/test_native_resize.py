@@ -1,0 +1,45 @@
+"""The compiled area downsampling (model.native.area_downsample) gives OpenCV's INTER_AREA bytes."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from model import native
+from model.config import E3GNetConfig
+from model.preprocess import prepare_frame
+from model.types import FrameRequest
+
+
+@pytest.mark.parametrize("factor", [2, 3, 4, 5, 6, 8])
+def test_equals_opencv_inter_area_for_integer_scales(factor: int) -> None:
+    rng = np.random.default_rng(factor)
+    for trial in range(6):
+        h, w = factor * int(rng.integers(8, 120)), factor * int(rng.integers(8, 160))
+        image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        if trial % 2:
+            image = image // 64 * 64  # block sums that land exactly between two integers: the rounding rule
+        expected = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+        got = native.area_downsample(image, factor)
+        assert got is not None
+        np.testing.assert_array_equal(got, expected)
+
+
+def test_other_inputs_are_left_to_opencv() -> None:
+    image = np.zeros((10, 12, 3), np.uint8)
+    assert native.area_downsample(image, 4) is None  # 10 is no multiple of 4
+    assert native.area_downsample(image.astype(np.float32), 2) is None
+    assert native.area_downsample(image, 1) is None
+
+
+def test_prepare_frame_gives_the_same_network_input_either_way(monkeypatch: pytest.MonkeyPatch) -> None:
+    from benchmarks.frames import tabletop_frame
+
+    rgb, depth, k = tabletop_frame(1280, 720)
+    config = E3GNetConfig().with_input_size(320, 180).input
+    compiled = prepare_frame(FrameRequest(rgb, depth, k, 0.001), config)
+    monkeypatch.setattr(native, "_library", lambda: None)
+    reference = prepare_frame(FrameRequest(rgb, depth, k, 0.001), config)
+    np.testing.assert_array_equal(compiled.rgb, reference.rgb)
+    np.testing.assert_array_equal(compiled.depth_m, reference.depth_m)
