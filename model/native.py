@@ -99,7 +99,8 @@ def area_downsample(image: np.ndarray, factor: int) -> np.ndarray | None:
     """``cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)``, or None.
 
     The same bytes as OpenCV for a uint8 (H, W, C) image whose sides are multiples of ``factor`` (its
-    rounding: half up for 2, ties to even otherwise), about 1.5x faster for 1280x720 -> 320x180. None
+    rounding: half up for 2, ties to even otherwise); faster than OpenCV from 4x on (1280x720 -> 320x180:
+    0.59 vs 0.97 ms), slower at 2x, where OpenCV has a SIMD path (the caller picks). None
     without the kernels or for any other input (the caller runs OpenCV).
     """
     lib = _library()

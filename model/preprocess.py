@@ -30,6 +30,11 @@ from model.types import (
     InputError,
 )
 
+# From this integer scale on the compiled area downsampling beats OpenCV's (1280x720 RGB: 4x 0.59 vs 0.97 ms,
+# 8x 0.56 vs 1.31 ms); at 2x OpenCV has a SIMD path far faster than ours (0.13 vs 1.18 ms), at 3x ours is
+# slower too (1920x1080: 3.9 vs 2.6 ms).
+NATIVE_AREA_MIN_FACTOR = 4
+
 MAX_IMAGE_SIDE = 4096
 MIN_IMAGE_SIDE = 16
 DEPTH_DTYPES = (np.uint16, np.uint32, np.int32, np.float32, np.float64)
@@ -126,7 +131,8 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
         interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
         factor = w // config.width
         rgb_n = None
-        if interp == cv2.INTER_AREA and factor * config.width == w and factor * config.height == h:
+        exact = factor * config.width == w and factor * config.height == h
+        if interp == cv2.INTER_AREA and exact and factor >= NATIVE_AREA_MIN_FACTOR:
             rgb_n = native.area_downsample(rgb, factor)  # OpenCV's bytes for an integer scale, faster
         if rgb_n is None:
             rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
