@@ -88,6 +88,14 @@ def _doubles(values: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(values, dtype=np.float64)
 
 
+def _shaped(values: np.ndarray, shape: tuple[int, ...], name: str, dtype: type = np.float64) -> np.ndarray:
+    """``values`` as a C-contiguous array of ``shape``: the C loops trust their arrays' lengths."""
+    array = np.ascontiguousarray(values, dtype=dtype)
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    return array
+
+
 def _check(status: int, name: str) -> None:
     if status == 1:
         raise MemoryError(f"{name}: out of memory")
@@ -162,12 +170,15 @@ def grasp_collision_counts(
         return None
     rows = _doubles(columns)
     n = len(widths)
+    if rows.ndim != 2 or rows.shape[0] != 3:
+        raise ValueError(f"columns must have shape (3, P), got {rows.shape}")
     between = np.zeros(n, dtype=np.int64)
     colliding = np.zeros(n, dtype=np.int64)
     status = lib.e3g_grasp_collisions(
-        rows[0], rows[1], rows[2], rows.shape[1], _doubles(origin), _doubles(spread),
+        rows[0], rows[1], rows[2], rows.shape[1], _shaped(origin, (3,), "origin"), _shaped(spread, (3,), "spread"),
         float(voxel_size) if voxel_size is not None else 0.0,
-        _doubles(rotations), _doubles(translations), _doubles(widths), _doubles(depths), n,
+        _shaped(rotations, (n, 3, 3), "rotations"), _shaped(translations, (n, 3), "translations"),
+        _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"), n,
         *(float(value) for value in geometry), between, colliding,
     )  # fmt: skip
     if status == _TOO_LARGE:  # a cloud spread over tens of metres: the numpy passes take it
@@ -205,11 +216,15 @@ def sensor_box_counts(
     image = np.ascontiguousarray(depth)
     b = len(low)
     counts = np.zeros(b, dtype=np.float64)
-    u0, v0, cols, rows, stride = (np.ascontiguousarray(part, dtype=np.int64) for part in windows)
+    names = ("u0", "v0", "cols", "rows", "stride")
+    u0, v0, cols, rows, stride = (
+        _shaped(part, (b,), name, np.int64) for part, name in zip(windows, names, strict=True)
+    )
     status = lib.e3g_sensor_box_counts(
         image.ctypes.data, code, image.shape[0], image.shape[1], float(depth_scale), *map(float, intrinsics),
-        b, u0, v0, cols, rows, stride, _doubles(depth_range[0]), _doubles(depth_range[1]),
-        _doubles(rotations), _doubles(translations), _doubles(low), _doubles(high), counts,
+        b, u0, v0, cols, rows, stride, _shaped(depth_range[0], (b,), "z_near"), _shaped(depth_range[1], (b,), "z_far"),
+        _shaped(rotations, (b, 3, 3), "rotations"), _shaped(translations, (b, 3), "translations"),
+        _shaped(low, (b, 3), "low"), _shaped(high, (b, 3), "high"), counts,
     )  # fmt: skip
     _check(status, "e3g_sensor_box_counts")
     return counts

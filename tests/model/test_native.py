@@ -1,4 +1,4 @@
-"""The compiled area downsampling (model.native.area_downsample) gives OpenCV's INTER_AREA bytes."""
+"""The compiled loops of model.native: OpenCV's INTER_AREA bytes, and wrappers that check what the C trusts."""
 
 from __future__ import annotations
 
@@ -43,3 +43,21 @@ def test_prepare_frame_gives_the_same_network_input_either_way(monkeypatch: pyte
     reference = prepare_frame(FrameRequest(rgb, depth, k, 0.001), config)
     np.testing.assert_array_equal(compiled.rgb, reference.rgb)
     np.testing.assert_array_equal(compiled.depth_m, reference.depth_m)
+
+
+def test_the_kernel_wrappers_refuse_arrays_of_the_wrong_length() -> None:
+    """The C loops trust their arrays' lengths, so the wrappers check them (a ValueError, never a bad read)."""
+    cloud = np.random.default_rng(0).uniform(0.4, 0.6, (3, 100))
+    low, high = cloud.min(axis=1), cloud.max(axis=1)
+    good = (np.tile(np.eye(3), (2, 1, 1)), np.full((2, 3), 0.5), np.full(2, 0.05), np.full(2, 0.02))
+    geometry = (0.02, 0.01, 0.02, 0.01, 0.05)
+    assert native.grasp_collision_counts(cloud, low, high - low, 0.005, *good, geometry) is not None
+    with pytest.raises(ValueError, match="translations"):
+        native.grasp_collision_counts(cloud, low, high - low, 0.005, good[0], good[1][:1], *good[2:], geometry)
+    depth = np.full((40, 60), 500, np.uint16)
+    windows = tuple(np.array(v) for v in ([0, 10], [0, 5], [20, 20], [10, 10], [1, 1]))
+    boxes = (np.tile(np.eye(3), (2, 1, 1)), np.full((2, 3), 0.5), np.full((2, 3), -0.01), np.full((2, 3), 0.01))
+    ranges = (np.full(2, 400.0), np.full(2, 600.0))
+    assert native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), windows, ranges, *boxes) is not None
+    with pytest.raises(ValueError, match="stride"):
+        native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), (*windows[:4], np.array([1])), ranges, *boxes)
