@@ -58,6 +58,10 @@ class GraspDetector:
 
     Use :meth:`from_weights` for shipped/trained weights or :meth:`random_init` for an untrained, seeded
     model (tests, benchmarks). Thread-safe: one network call runs at a time.
+
+    The detector owns the network it is given: it reparameterises it and, on the CPU, freezes its dense
+    pass into a graph holding a copy of the weights (``E3GNet.freeze_dense``); whoever changes the weights
+    afterwards calls ``model.freeze_dense()`` again.
     """
 
     def __init__(self, model: E3GNet, model_id: str, card: dict[str, Any], device: str = "cpu") -> None:
