@@ -30,53 +30,14 @@
 /* The cloud's extent needs a larger grid than this library builds: the caller runs its numpy twin. */
 #define E3G_TOO_LARGE 3
 
-/* At most this many columns (a few MB of index) and voxel keys well inside int64. */
-#define MAX_COLUMNS (1LL << 24)
-#define MAX_VOXEL_KEYS 4.0e18
+/* At most this many columns (40 m x 40 m at 2 cm: 16 MB of index); it also bounds every cell index. */
+#define MAX_COLUMNS (1LL << 22)
 
 /* Columns of the spatial index: this many voxels (or COLUMN_M without voxels) on a side. */
 #define COLUMN_VOXELS 4
 #define COLUMN_M 0.02
 /* Culling margin (m): far above float rounding at metre scale, far below a voxel. */
 #define MARGIN 1e-4
-
-/* An empty slot of the voxel hash table. */
-#define NO_KEY (-1)
-
-typedef struct {
-    int64_t *keys;
-    int64_t *slots; /* voxel number of each key */
-    int64_t mask;
-} voxel_table;
-
-static int table_init(voxel_table *t, int64_t expected) {
-    int64_t size = 64;
-    while (size < 2 * expected) size <<= 1;
-    t->keys = malloc((size_t)size * sizeof(int64_t));
-    t->slots = malloc((size_t)size * sizeof(int64_t));
-    if (!t->keys || !t->slots) return E3G_NO_MEMORY;
-    memset(t->keys, 0xff, (size_t)size * sizeof(int64_t)); /* all NO_KEY */
-    t->mask = size - 1;
-    return E3G_OK;
-}
-
-static void table_free(voxel_table *t) {
-    free(t->keys);
-    free(t->slots);
-}
-
-/* The voxel number of key, adding it as voxel *count when new. */
-static int64_t table_slot(voxel_table *t, int64_t key, int64_t *count) {
-    uint64_t h = (uint64_t)key * 0x9E3779B97F4A7C15ull;
-    int64_t i = (int64_t)(h >> 17) & t->mask;
-    while (t->keys[i] != NO_KEY) {
-        if (t->keys[i] == key) return t->slots[i];
-        i = (i + 1) & t->mask;
-    }
-    t->keys[i] = key;
-    t->slots[i] = *count;
-    return (*count)++;
-}
 
 /* The gripper box of one grasp, and the half-extents of its world-axis-aligned bounding box. */
 typedef struct {
@@ -136,10 +97,6 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     const double cell = voxel_size > 0.0 ? COLUMN_VOXELS * voxel_size : COLUMN_M;
     /* Checked in double before any integer conversion (also refuses NaN extents). */
     if (!((spread[a] / cell + 2.0) * (spread[c] / cell + 2.0) <= (double)MAX_COLUMNS)) return E3G_TOO_LARGE;
-    if (voxel_size > 0.0 && !((spread[0] / voxel_size + 1.0) * (spread[1] / voxel_size + 1.0) *
-                                  (spread[2] / voxel_size + 1.0) <= MAX_VOXEL_KEYS)) {
-        return E3G_TOO_LARGE;
-    }
     /* With voxels a point's column is its voxel cell / COLUMN_VOXELS: the grid must hold the largest. */
     const int64_t n_a = voxel_size > 0.0 ? (int64_t)(spread[a] / voxel_size) / COLUMN_VOXELS + 1
                                          : (int64_t)(spread[a] / cell) + 1;
@@ -155,7 +112,8 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     int64_t *starts = calloc((size_t)n_columns + 1, sizeof(int64_t));
     double *cx = NULL, *cy = NULL, *cz = NULL, *sx = NULL, *sy = NULL, *sz = NULL;
     int64_t *member = NULL, *fill = NULL, *cells_a = NULL, *cells_c = NULL;
-    voxel_table table = {NULL, NULL, 0};
+    int64_t *heads = NULL, *chain = NULL, *voxel_s = NULL;
+    int32_t *column_slot = NULL;
     if (!boxes || !touched || !points_column || !starts) goto done;
 
     /* Mark the columns some grasp's bounding box reaches. */
@@ -174,8 +132,6 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     if (voxel_size > 0.0) {
         /* Cells as model.gripper._voxel_centroids computes them; columns are whole voxels. The cells along
          * a and c are kept from the first pass (one division each per point, not two). */
-        const int64_t dims[3] = {(int64_t)(spread[0] / voxel_size) + 1, (int64_t)(spread[1] / voxel_size) + 1,
-                                 (int64_t)(spread[2] / voxel_size) + 1};
         int64_t kept = 0;
         cells_a = malloc((size_t)p * sizeof(int64_t));
         cells_c = malloc((size_t)p * sizeof(int64_t));
@@ -189,7 +145,19 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
             points_column[i] = touched[column] ? column : -1;
             kept += touched[column];
         }
-        if (table_init(&table, kept) != E3G_OK) goto done;
+        /* Voxels found through their (a, c) cell inside a touched column, then a short chain along s: a
+         * depth image's surface crosses few s-cells per (a, c) cell, and the heads of the touched columns'
+         * cells are a small array (no hash table to scatter into). */
+        int64_t touched_count = 0;
+        column_slot = malloc((size_t)n_columns * sizeof(int32_t));
+        if (!column_slot) goto done;
+        for (int64_t i = 0; i < n_columns; i++) column_slot[i] = touched[i] ? (int32_t)touched_count++ : -1;
+        const int64_t cells_per_column = COLUMN_VOXELS * COLUMN_VOXELS;
+        heads = malloc((size_t)(touched_count > 0 ? touched_count * cells_per_column : 1) * sizeof(int64_t));
+        chain = malloc((size_t)(kept > 0 ? kept : 1) * sizeof(int64_t));
+        voxel_s = malloc((size_t)(kept > 0 ? kept : 1) * sizeof(int64_t));
+        if (!heads || !chain || !voxel_s) goto done;
+        memset(heads, 0xff, (size_t)(touched_count * cells_per_column) * sizeof(int64_t)); /* all -1 */
         int64_t *counts = calloc((size_t)(kept > 0 ? kept : 1), sizeof(int64_t));
         cx = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
         cy = calloc((size_t)(kept > 0 ? kept : 1), sizeof(double));
@@ -200,11 +168,17 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
         }
         for (int64_t i = 0; i < p; i++) {
             if (points_column[i] < 0) continue;
-            int64_t cell[3];
-            cell[a] = cells_a[i];
-            cell[c] = cells_c[i];
-            cell[s] = (int64_t)((coords[s][i] - origin[s]) / voxel_size);
-            const int64_t v = table_slot(&table, (cell[0] * dims[1] + cell[1]) * dims[2] + cell[2], &m);
+            const int64_t cs = (int64_t)((coords[s][i] - origin[s]) / voxel_size);
+            const int64_t inner = (cells_a[i] % COLUMN_VOXELS) * COLUMN_VOXELS + cells_c[i] % COLUMN_VOXELS;
+            int64_t *head = heads + (int64_t)column_slot[points_column[i]] * cells_per_column + inner;
+            int64_t v = *head;
+            while (v >= 0 && voxel_s[v] != cs) v = chain[v];
+            if (v < 0) { /* a new voxel, first in its (a, c) cell's chain */
+                v = m++;
+                voxel_s[v] = cs;
+                chain[v] = *head;
+                *head = v;
+            }
             /* Sums in point order, as np.bincount adds its weights. */
             cx[v] += xs[i];
             cy[v] += ys[i];
@@ -290,7 +264,6 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     status = E3G_OK;
 
 done:
-    table_free(&table);
     free(boxes);
     free(touched);
     free(points_column);
@@ -305,6 +278,10 @@ done:
     free(fill);
     free(cells_a);
     free(cells_c);
+    free(heads);
+    free(chain);
+    free(voxel_s);
+    free(column_slot);
     return status;
 }
 
