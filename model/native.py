@@ -22,7 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["area_downsample", "available", "depth_cloud", "grasp_collision_counts", "library_path", "sensor_box_counts"]
+__all__ = [
+    "area_downsample",
+    "available",
+    "depth_cloud",
+    "farthest_points",
+    "grasp_collision_counts",
+    "library_path",
+    "sensor_box_counts",
+]
 
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
@@ -66,6 +74,12 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_depth_cloud.argtypes = [
         np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"), _I64, _I64, *[_F64] * 4,  # depth, h, w, K
         _I64, *[_DOUBLES] * 3,  # capacity,  # x, y, z rows (out)
+    ]  # fmt: skip
+    lib.e3g_farthest_points.restype = ctypes.c_int
+    lib.e3g_farthest_points.argtypes = [
+        np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"),
+        np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS"),
+        _INTS, _I64, _I64, _I64, _INTS,
     ]  # fmt: skip
     lib.e3g_area_downsample_u8.restype = ctypes.c_int
     lib.e3g_area_downsample_u8.argtypes = [ctypes.c_void_p, _I64, _I64, _I64, _I64, ctypes.c_void_p]
@@ -121,6 +135,29 @@ def area_downsample(image: np.ndarray, factor: int) -> np.ndarray | None:
     out = np.empty((h // factor, w // factor, channels), dtype=np.uint8)
     _check(lib.e3g_area_downsample_u8(source.ctypes.data, h, w, channels, factor, out.ctypes.data), "area_downsample")
     return out
+
+
+def farthest_points(distances: np.ndarray, inside: np.ndarray, first: np.ndarray, k: int) -> np.ndarray | None:
+    """(B, k) greedy farthest-point picks on (B, M, M) float32 squared distances, or None without the kernels.
+
+    The numpy loop of :func:`model.region_feature_propagation.farthest_point_sample` in one call: the same
+    picks (only minimum and first-argmax, no arithmetic), without one numpy round per pick.
+
+    Args:
+        distances: (B, M, M) float32 squared distances between each frame's candidates.
+        inside: (B, M) bool, the frame's valid candidates.
+        first: (B,) the first pick per frame.
+        k: picks per frame.
+    """
+    lib = _library()
+    if lib is None or distances.dtype != np.float32 or distances.ndim != 3:
+        return None
+    b, m, _ = distances.shape
+    matrix = _shaped(distances, (b, m, m), "distances", np.float32)
+    mask = _shaped(inside, (b, m), "inside", np.uint8)
+    picks = np.empty((b, k), dtype=np.int64)
+    _check(lib.e3g_farthest_points(matrix, mask, _shaped(first, (b,), "first", np.int64), b, m, k, picks), "fps")
+    return picks
 
 
 def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, float]) -> np.ndarray | None:

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from model import native
 from model.config import E3GNetConfig, RegionConfig
 
 __all__ = [
@@ -116,20 +117,23 @@ def propose_region_centers(
 
 
 def farthest_point_sample(
-    points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None
+    points: torch.Tensor, valid: torch.Tensor, k: int, scores: torch.Tensor | None = None, use_native: bool = True
 ) -> torch.Tensor:
     """Pick ``k`` mutually far points per batch element.
 
     Only the valid points take part: they are gathered (in their original order) into a (B, M, M)
     squared-distance matrix, computed once, so each of the k greedy picks is a row lookup, a minimum and
-    an argmax over M ≤ N values, in numpy, batched over the frames. Same picks as the textbook loop over
-    all N points (:func:`_farthest_point_sample_loop`).
+    an argmax over M ≤ N values: all k picks in one compiled call (:func:`model.native.farthest_points`),
+    else numpy rounds batched over the frames. Same picks as the textbook loop over all N points
+    (:func:`_farthest_point_sample_loop`).
 
     Args:
         points: (B, N, 3) candidate positions.
         valid: (B, N) bool; invalid candidates are never picked while valid ones remain.
         k: number of points to pick.
         scores: optional (B, N); the first pick is the best-scoring valid point (else the first valid one).
+        use_native: run the k picks in the compiled loop of :mod:`model.native` where this install has it
+            (the same picks); False forces the numpy loop.
 
     Returns:
         (B, k) long indices. Where fewer than k valid points exist, the last picks repeat earlier ones;
@@ -154,13 +158,15 @@ def farthest_point_sample(
         current = first_score.argmax(axis=1)
     else:
         current = np.zeros(b, dtype=np.int64)
-    dist = np.where(inside, big, np.float32(-1.0)).astype(dist_matrix.dtype)
-    rows = np.arange(b)
-    picks = np.empty((b, k), dtype=np.int64)
-    for i in range(k):  # greedy: each pick depends on the previous one
-        picks[:, i] = current
-        dist = np.where(inside, np.minimum(dist, dist_matrix[rows, current]), dist)
-        current = dist.argmax(axis=1)
+    picks = native.farthest_points(dist_matrix, inside, current, k) if use_native else None
+    if picks is None:
+        dist = np.where(inside, big, np.float32(-1.0)).astype(dist_matrix.dtype)
+        rows = np.arange(b)
+        picks = np.empty((b, k), dtype=np.int64)
+        for i in range(k):  # greedy: each pick depends on the previous one
+            picks[:, i] = current
+            dist = np.where(inside, np.minimum(dist, dist_matrix[rows, current]), dist)
+            current = dist.argmax(axis=1)
     return member.gather(1, torch.from_numpy(picks).to(member.device))
 
 

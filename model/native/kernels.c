@@ -422,3 +422,39 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
     free(acc);
     return E3G_OK;
 }
+
+/*
+ * The greedy picks of farthest point sampling (model.region_feature_propagation.farthest_point_sample) on
+ * precomputed float32 squared distances, frame by frame: pick, lower every inside point's distance to the
+ * picked one, pick the first point with the largest distance (numpy's argmax). distances: (b, m, m);
+ * inside: (b, m), 1 for the frame's valid points; first: (b,) the first pick of each frame; picks: (b, k).
+ * Points outside keep distance -1, inside ones start at FLT_MAX, as the numpy loop does.
+ */
+E3G_API int e3g_farthest_points(const float *distances, const uint8_t *inside, const int64_t *first, int64_t b,
+                                int64_t m, int64_t k, int64_t *picks) {
+    if (b < 0 || m < 1 || k < 0) return E3G_BAD_ARGUMENT;
+    float *dist = malloc((size_t)m * sizeof(float));
+    if (!dist) return E3G_NO_MEMORY;
+    for (int64_t f = 0; f < b; f++) {
+        const float *matrix = distances + f * m * m;
+        const uint8_t *in = inside + f * m;
+        for (int64_t j = 0; j < m; j++) dist[j] = in[j] ? 3.402823466e+38f : -1.0f;
+        int64_t current = first[f];
+        if (current < 0 || current >= m) {
+            free(dist);
+            return E3G_BAD_ARGUMENT;
+        }
+        for (int64_t i = 0; i < k; i++) {
+            picks[f * k + i] = current;
+            const float *row = matrix + current * m;
+            int64_t best = 0;
+            for (int64_t j = 0; j < m; j++) {
+                if (in[j] && row[j] < dist[j]) dist[j] = row[j];
+                if (dist[j] > dist[best]) best = j;
+            }
+            current = best;
+        }
+    }
+    free(dist);
+    return E3G_OK;
+}

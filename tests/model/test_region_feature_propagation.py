@@ -65,7 +65,8 @@ def test_fps_equals_the_loop(seed: int) -> None:
     for k in (1, 16, 64):
         for s in (scores, None):
             expected = _farthest_point_sample_loop(points, valid, k, s)
-            assert torch.equal(farthest_point_sample(points, valid, k, s), expected)
+            for use_native in (False, True):  # numpy rounds and the compiled loop (model.native)
+                assert torch.equal(farthest_point_sample(points, valid, k, s, use_native=use_native), expected)
 
 
 def test_fps_falls_back_to_the_loop_on_huge_candidate_sets() -> None:
