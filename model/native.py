@@ -4,7 +4,9 @@ pip compiles the C file into ``model/native/_kernels*.so`` where it installs the
 extension: an install without a C compiler still works). Each kernel returns exactly what its numpy twin
 returns (the tests compare them on recorded candidates); the numpy code is the reference and the fallback.
 
-``E3GRASP_NATIVE=0`` in the environment turns the kernels off (A/B benchmarks, debugging).
+``E3GRASP_NATIVE=0`` in the environment turns the kernels off (A/B benchmarks, debugging);
+``E3GRASP_NATIVE_LIBRARY=/path/to/lib.so`` loads another build of them (``scripts/native_sanitizers.sh``
+runs the tests against an AddressSanitizer + UBSan build that way).
 
 Example:
     >>> from model import native
@@ -42,7 +44,13 @@ _DEPTH_CODES = {np.dtype(np.uint16): 0, np.dtype(np.float32): 1, np.dtype(np.flo
 
 
 def library_path() -> Path | None:
-    """The built library beside its source (``model/native/_kernels`` + an extension suffix), or None."""
+    """The built library beside its source (``model/native/_kernels`` + an extension suffix), or None.
+
+    ``E3GRASP_NATIVE_LIBRARY`` names another build to load instead.
+    """
+    override = os.environ.get("E3GRASP_NATIVE_LIBRARY")
+    if override:
+        return Path(override) if Path(override).is_file() else None
     here = Path(__file__).resolve().parent / "native"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
         candidate = here / f"_kernels{suffix}"
