@@ -63,11 +63,8 @@ def count_macs(model: nn.Module, x: torch.Tensor) -> int:
 
 
 def _ran_as(detector: GraspDetector) -> str:
-    """The precision the detector runs (``auto`` resolved): the ``+bf16`` / ``+int8`` of its model id."""
-    for precision in ("bf16", "int8"):
-        if detector.model_id.endswith(f"+{precision}"):
-            return precision
-    return "fp32"
+    """The precision the detector runs (``auto`` resolved): model.precision records it in the card."""
+    return str(detector.card.get("precision", "fp32"))
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -274,33 +271,16 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
         with torch.inference_mode():
             detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
 
+    def post_patches(collisions: Any, nms: Any, sensor: Any) -> list[tuple[Any, str, Any]]:
+        """The post-processing functions one variant runs, as (module, name, function) patches."""
+        return [(pp, "grasp_collisions", collisions), (pp, "grasp_nms", nms), (sc, "sensor_collisions", sensor)]
+
     numpy_collisions = functools.partial(grasp_collisions, use_native=False)
     numpy_sensor = functools.partial(sc.sensor_collisions, use_native=False)
     variants = {
-        "post_loop": (
-            post,
-            [
-                (pp, "grasp_collisions", grasp_collisions_loop),
-                (pp, "grasp_nms", grasp_nms_loop),
-                (sc, "sensor_collisions", numpy_sensor),
-            ],
-        ),  # fmt: skip
-        "post_numpy": (
-            post,
-            [
-                (pp, "grasp_collisions", numpy_collisions),
-                (pp, "grasp_nms", pp.grasp_nms),
-                (sc, "sensor_collisions", numpy_sensor),
-            ],
-        ),  # fmt: skip
-        "post_native": (
-            post,
-            [
-                (pp, "grasp_collisions", grasp_collisions),
-                (pp, "grasp_nms", pp.grasp_nms),
-                (sc, "sensor_collisions", sc.sensor_collisions),
-            ],
-        ),  # fmt: skip
+        "post_loop": (post, post_patches(grasp_collisions_loop, grasp_nms_loop, numpy_sensor)),
+        "post_numpy": (post, post_patches(numpy_collisions, pp.grasp_nms, numpy_sensor)),
+        "post_native": (post, post_patches(grasp_collisions, pp.grasp_nms, sc.sensor_collisions)),
         "propose_loop": (propose, [(rfp, "farthest_point_sample", _farthest_point_sample_loop)]),
         "propose_batched": (propose, [(rfp, "farthest_point_sample", farthest_point_sample)]),
     }

@@ -34,10 +34,9 @@ def test_nms_treats_finger_flip_as_duplicate() -> None:
     assert keep.tolist() == [0]
 
 
-def _box_scene() -> tuple[np.ndarray, CameraIntrinsics]:
+def box_scene(h: int = 120, w: int = 160, k: CameraIntrinsics | None = None) -> tuple[np.ndarray, CameraIntrinsics]:
     """A depth image of a table at 0.6 m with a 4 cm wide box (top at 0.52 m) in the middle."""
-    h, w = 120, 160
-    k = CameraIntrinsics(150.0, 150.0, 79.5, 59.5)
+    k = k or CameraIntrinsics(150.0, 150.0, (w - 1) / 2, (h - 1) / 2)
     depth = np.full((h, w), 0.6, np.float32)
     u = (np.arange(w) - k.cx) / k.fx
     v = (np.arange(h) - k.cy) / k.fy
@@ -48,7 +47,7 @@ def _box_scene() -> tuple[np.ndarray, CameraIntrinsics]:
 
 def test_collision_and_empty_filters() -> None:
     # workspace="none": the in-the-air grasp is what the empty check (not the support surface) must drop.
-    depth, k = _box_scene()
+    depth, k = box_scene()
     # Top-down grasps (approach +z): t is 1 cm below the box top, at the box centre.
     ok = _grasps([[0, 0, 0.53]], [[0.0, 0, 0]], [0.9], widths=0.07)  # opens wider than the box
     through = _grasps([[0, 0, 0.53]], [[0.0, 0, 0]], [0.8], widths=0.02)  # fingers inside the box
@@ -62,7 +61,7 @@ def test_collision_and_empty_filters() -> None:
 
 
 def test_width_range_min_score_roi_and_top_k() -> None:
-    depth, k = _box_scene()
+    depth, k = box_scene()
     g = _grasps(
         [[0, 0, 0.5], [0.05, 0, 0.5], [-0.05, 0, 0.5], [0, 0.05, 0.5]],
         [[0, 0, 0]] * 4,

@@ -16,6 +16,7 @@ from model import sensor_check as sc
 from model.geometry import angles_to_rotation
 from model.postprocess import postprocess
 from model.types import CameraIntrinsics, DetectOptions
+from tests.model.test_postprocess import box_scene
 from tests.model.test_postprocess_vectorised import FRAMES, SERVICE_GRIPPER, _frame, _recorded, _top
 
 
@@ -32,12 +33,7 @@ def _top_down(positions: list[list[float]], widths: list[float], scores: list[fl
 
 def _wire_scene() -> tuple[np.ndarray, CameraIntrinsics]:
     """640×480 metric depth: a table at 0.6 m, a 4 cm box (top at 0.52 m), a 1-px wire at 0.53 m beside it."""
-    h, w = 480, 640
-    k = CameraIntrinsics(600.0, 600.0, 319.5, 239.5)
-    depth = np.full((h, w), 0.6, np.float32)
-    x = (np.arange(w) - k.cx) / k.fx
-    y = (np.arange(h) - k.cy) / k.fy
-    depth[(np.abs(y[:, None] * 0.52) < 0.02) & (np.abs(x[None, :] * 0.52) < 0.02)] = 0.52
+    depth, k = box_scene(480, 640, CameraIntrinsics(600.0, 600.0, 319.5, 239.5))
     # A wire 1 pixel wide at an odd column (every 2nd-pixel cloud skips it), 3 cm right of the centre, where
     # the right finger of a 5 cm wide grasp on the box closes.
     column = int(round(k.cx + 0.03 / 0.53 * k.fx)) | 1
