@@ -106,10 +106,6 @@ def available() -> bool:
     return _library() is not None
 
 
-def _doubles(values: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(values, dtype=np.float64)
-
-
 def _shaped(values: np.ndarray, shape: tuple[int, ...], name: str, dtype: type = np.float64) -> np.ndarray:
     """``values`` as a C-contiguous array of ``shape``: the C loops trust their arrays' lengths."""
     array = np.ascontiguousarray(values, dtype=dtype)
@@ -213,7 +209,7 @@ def grasp_collision_counts(
     lib = _library()
     if lib is None:
         return None
-    rows = _doubles(columns)
+    rows = np.ascontiguousarray(columns, dtype=np.float64)
     n = len(widths)
     if rows.ndim != 2 or rows.shape[0] != 3:
         raise ValueError(f"columns must have shape (3, P), got {rows.shape}")
