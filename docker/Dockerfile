@@ -72,7 +72,8 @@ RUN pip install --no-cache-dir --no-compile --no-deps --no-build-isolation . && 
     PYTHONDONTWRITEBYTECODE='' python -P -c "import importlib, pkgutil, e3grasp.cli, e3grasp_client.cli, model, service; \
 [importlib.import_module(m.name) for p in (model, service) for m in pkgutil.walk_packages(p.__path__, p.__name__ + '.')]"
 # Fail the build, not the pod, when the image would ship without weights; export them to ONNX once here
-# so that `--backend onnx --onnx-dir /opt/e3grasp/onnx` starts without exporting.
+# (E3GRASP_ONNX_DIR below) so that the default precision `auto`, which runs onnxruntime on CPUs without native
+# bfloat16, and `--backend onnx` start without exporting (the root file system is read-only at run time).
 RUN if [ "$WEIGHTS_CHECK" = "1" ]; then \
         python -c "from model.weights import DEFAULT_WEIGHTS as w; assert w.is_file(), f'missing {w}'" && \
         python -m model.onnx_export --out /opt/e3grasp/onnx; \
@@ -99,6 +100,7 @@ ENV PATH=/opt/venv/bin:$PATH \
     E3GRASP_HTTP_PORT=8000 \
     E3GRASP_GRPC_PORT=50051 \
     E3GRASP_NUM_THREADS=2 \
+    E3GRASP_ONNX_DIR=/opt/e3grasp/onnx \
     E3GRASP_DRAIN_TIMEOUT_S=30
 WORKDIR /opt/e3grasp
 USER 10001:10001

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from model.onnx_export import (
     DENSE_FILE,
     DENSE_INPUT,
     DENSE_OUTPUTS,
+    MANIFEST_FILE,
     REGIONAL_FILE,
     REGIONAL_INPUT,
     REGIONAL_OUTPUTS,
@@ -55,10 +57,24 @@ def _session(path: Path, threads: int) -> Any:
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    # onnxruntime's worker threads spin after each run by default. On a 2-core host that starves the torch ops
+    # between its two graphs (centre proposal, region sampling): 5.8 vs 6.4 ms for the 320x180 dense graph.
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
     except Exception as err:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
         raise OnnxBackendError(f"cannot load ONNX graph {path}: {err}") from err
+
+
+def recorded_model_id(path: Path) -> str | None:
+    """The ``e3grasp.model_id`` an exported graph records (None if the file does not say or does not parse)."""
+    import onnx
+
+    try:
+        proto = onnx.load(str(path), load_external_data=False)
+    except Exception:  # a truncated or foreign file: the caller exports again
+        return None
+    return next((p.value for p in proto.metadata_props if p.key == "e3grasp.model_id"), None)
 
 
 def _check_metadata(session: Any, path: Path, net: E3GNet) -> None:
@@ -142,6 +158,25 @@ class OnnxE3GNet(nn.Module):
         return self
 
 
+def _export_into(detector: GraspDetector, folder: Path, regional_head: bool) -> None:
+    """Export the detector's graphs into ``folder``, atomically: a concurrent start never reads half a file."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=".export-", dir=folder))
+    except OSError as err:
+        message = f"{folder} has no ONNX graphs of {detector.model_id} and is not writable for an export"
+        raise OnnxBackendError(message) from err
+    try:
+        exported = export_onnx(detector.model, staging, model_id=detector.model_id, regional_head=regional_head)
+        for path in (exported.dense, exported.regional, exported.directory / MANIFEST_FILE):
+            if path is not None:
+                os.replace(path, folder / path.name)  # rename within one folder: atomic
+    except OnnxExportError as err:
+        raise OnnxBackendError(str(err)) from err
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 def use_onnx_backend(
     detector: GraspDetector,
     onnx_dir: str | Path | None = None,
@@ -151,9 +186,11 @@ def use_onnx_backend(
 ) -> GraspDetector:
     """Switch a CPU detector to onnxruntime in place (and return it).
 
-    Graphs are read from ``onnx_dir`` when it holds them; otherwise the detector's network is exported
-    there first (to a fresh temporary folder when ``onnx_dir`` is None). Either way the graphs' recorded
-    config must match the detector's.
+    Graphs are read from ``onnx_dir`` when it holds this model's (their recorded model id, which carries the
+    weights' hash, is the detector's); otherwise the detector's network is exported there first (to a fresh
+    temporary folder when ``onnx_dir`` is None), so ``onnx_dir`` works as a cache. Either way the graphs'
+    recorded config must match the detector's. Sets torch's intra-op threads to 1 (the torch ops left are
+    small; a second torch thread only spins against onnxruntime's).
 
     Raises:
         OnnxBackendError: not a CPU detector, export failed, or the graphs do not fit the model.
@@ -164,15 +201,16 @@ def use_onnx_backend(
         return detector
     folder = Path(onnx_dir) if onnx_dir is not None else Path(tempfile.mkdtemp(prefix="e3grasp-onnx-"))
     dense, regional = folder / DENSE_FILE, folder / REGIONAL_FILE
-    if not dense.is_file() or (regional_head and not regional.is_file()):
-        if onnx_dir is not None and not os.access(folder.parent if not folder.exists() else folder, os.W_OK):
-            raise OnnxBackendError(f"{folder} has no ONNX graphs and is not writable for an export")
-        try:
-            export_onnx(detector.model, folder, model_id=detector.model_id, regional_head=regional_head)
-        except OnnxExportError as err:
-            raise OnnxBackendError(str(err)) from err
+    wanted = [dense, regional] if regional_head else [dense]
+    # The model id carries the weights' hash: graphs of other weights with the same config are stale.
+    if not all(path.is_file() and recorded_model_id(path) == detector.model_id for path in wanted):
+        _export_into(detector, folder, regional_head)
     net = detector.model
     detector.model = OnnxE3GNet(net, dense, regional if regional_head else None, threads=threads)
+    # The torch ops left between the graphs (centre proposal, region sampling, decoding) are small, and torch's
+    # idle OpenMP workers spin on the cores onnxruntime's workers need: one torch thread took the 320x180 total
+    # from 23.0 to 19.6 ms on a 2-core CPU. Process-wide, as torch's setting is.
+    torch.set_num_threads(1)
     detector.model_id = f"{detector.model_id}+onnx"
     detector.card = {**detector.card, "backend": "onnxruntime", "onnx_dir": str(folder)}
     return detector

@@ -1,10 +1,14 @@
 """Reduced precision for E3GNet's dense pass: ``auto`` (the service's default), ``fp32``, ``bf16`` and ``int8``.
 
 - ``auto``: ``bf16`` on a CPU detector where oneDNN has native bfloat16 (:func:`bf16_supported`), else
-  ``fp32`` (:func:`resolve_precision`). Chosen by measurement (model card, "Precision and cost"): with the
-  shipped weights bf16 keeps synthetic AP (novel 29.48 vs 29.45, seen 24.19 vs 24.02) and the default's
-  real-frame verdicts (19/20 top-1, 177/200 top-10 good, as fp32) and halves the dense pass at 640×360.
-  The ``model_id`` says which ran (``+bf16``); ``--precision fp32`` gives the same answers on every host.
+  ``fp32`` (:func:`resolve_precision`); on a CPU without native bfloat16 that fp32 dense pass and the
+  regional head run in onnxruntime where it is installed (:func:`auto_runtime`). Chosen by measurement
+  (model card, "Precision and cost"): with the shipped weights bf16 keeps synthetic AP (novel 29.48 vs
+  29.45, seen 24.19 vs 24.02) and the default's real-frame verdicts (19/20 top-1, 177/200 top-10 good, as
+  fp32) and halves the dense pass at 640×360; on an AVX2-only CPU onnxruntime's fp32 graph takes the
+  320×180 dense pass from 8.5 to 5.8 ms, with outputs within 3e-6 of torch's. Its graphs are exported once
+  per model and input size into a cache folder (:func:`default_cache_dir`). The ``model_id`` says which
+  ran (``+bf16``, ``+onnx``); ``--precision fp32`` runs torch and gives the same answers on every host.
 
 - ``bf16``: the encoder, FPN and location heatmap head hold bfloat16 weights and run in bfloat16 (oneDNN;
   AMX on CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32,
@@ -30,8 +34,11 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import json
+import logging
+import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -41,6 +48,8 @@ import numpy as np
 
 from model.types import FrameRequest
 
+log = logging.getLogger(__name__)
+
 if TYPE_CHECKING:  # torch loads lazily: the CLIs import this module for its names before any model
     from model.detector import GraspDetector
 
@@ -48,8 +57,10 @@ __all__ = [
     "PRECISIONS",
     "PrecisionError",
     "apply_precision",
+    "auto_runtime",
     "bf16_supported",
     "calibration_frames",
+    "default_cache_dir",
     "resolve_precision",
 ]
 
@@ -88,6 +99,38 @@ def resolve_precision(precision: str, device: str = "cpu", backend: str = "torch
     if precision != "auto":
         return precision
     return "bf16" if backend == "torch" and device == "cpu" and bf16_supported() else "fp32"
+
+
+def onnxruntime_available() -> bool:
+    """Whether onnxruntime is installed (it is in the serve lock; a bare ``pip install e3grasp`` may lack it)."""
+    return importlib.util.find_spec("onnxruntime") is not None
+
+
+def auto_runtime(device: str = "cpu", backend: str = "torch") -> str:
+    """Where ``auto``'s network runs: ``"onnx"`` (onnxruntime) or ``"torch"``.
+
+    onnxruntime where ``auto`` resolves to fp32 on a CPU (no native bfloat16) and onnxruntime is installed:
+    measured on an AVX2-only CPU (AMD EPYC, 2 cores) its fp32 graph runs the 320×180 dense pass in 5.8 ms
+    against torch's 8.5 ms (frozen graph), and on an AVX-512 CPU in 6.8 ms against 12.4 ms (one thread).
+    With native bfloat16, torch's bf16 pass is the faster one.
+    """
+    if backend == "onnx":
+        return "onnx"
+    if device != "cpu" or bf16_supported() or not onnxruntime_available():
+        return "torch"
+    return "onnx"
+
+
+def default_cache_dir() -> Path:
+    """Where ``auto`` keeps the onnxruntime graphs it exports.
+
+    ``$E3GRASP_CACHE_DIR``, else ``$XDG_CACHE_HOME/e3grasp``, else ``~/.cache/e3grasp``. Graphs are kept
+    per model id (the weights' hash) and input size, so a stale graph is never read.
+    """
+    if os.environ.get("E3GRASP_CACHE_DIR"):
+        return Path(os.environ["E3GRASP_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "e3grasp"
 
 
 def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRATION_FRAMES) -> list[FrameRequest]:
@@ -143,11 +186,11 @@ def _dense_inputs(detector: GraspDetector, frames: Sequence[FrameRequest]) -> It
 def _use_bf16(detector: GraspDetector) -> GraspDetector:
     import torch
 
+    net = detector.model
+    if not hasattr(net, "dense_dtype"):  # checked first: the same answer on every CPU
+        raise PrecisionError(f"bf16 runs the torch network; this detector runs {type(net).__name__}")
     if not bf16_supported():
         raise PrecisionError("bf16 needs a CPU with AVX-512 BF16 or AMX (oneDNN reports no bf16 support)")
-    net = detector.model
-    if not hasattr(net, "dense_dtype"):
-        raise PrecisionError(f"bf16 runs the torch network; this detector runs {type(net).__name__}")
     for part in (net.encoder, net.fpn, net.global_heads):
         part.to(torch.bfloat16)
     net.dense_dtype = torch.bfloat16
@@ -263,6 +306,25 @@ def _non_spinning_session(path: Path, threads: int) -> Any:
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
+def _use_onnxruntime(detector: GraspDetector, cache_dir: str | Path | None, threads: int | None) -> GraspDetector:
+    """``auto``'s fp32 network in onnxruntime, graphs from (or exported once into) the cache; torch if that fails."""
+    from model.onnx_backend import OnnxBackendError, use_onnx_backend
+
+    cfg = detector.config.input
+    folder = (
+        Path(cache_dir)
+        if cache_dir is not None
+        else default_cache_dir() / "onnx" / f"{detector.model_id}-{cfg.width}x{cfg.height}"
+    )
+    try:
+        detector = use_onnx_backend(detector, folder, threads=threads)
+    except OnnxBackendError as err:  # auto must still start: torch runs the same fp32 network
+        log.warning("precision auto: onnxruntime not used (%s); the network runs in torch fp32", err)
+        return detector
+    detector.card = {**detector.card, "precision": "fp32"}
+    return detector
+
+
 def apply_precision(
     detector: GraspDetector,
     precision: str,
@@ -275,10 +337,12 @@ def apply_precision(
 
     Args:
         detector: a torch detector (``fp32`` leaves it as it is).
-        precision: one of :data:`PRECISIONS` (``auto``: :func:`resolve_precision` for this detector).
-        cache_dir: ``int8``: folder for the exported and quantised graphs (reused when they fit).
+        precision: one of :data:`PRECISIONS` (``auto``: :func:`resolve_precision` and :func:`auto_runtime`
+            for this detector).
+        cache_dir: ``int8`` and ``auto`` in onnxruntime: folder for the exported (and quantised) graphs,
+            reused when they fit; ``auto`` defaults to a folder under :func:`default_cache_dir`.
         data_root: ``int8``: dataset root whose train split calibrates the quantisation.
-        threads: ``int8``: onnxruntime intra-op threads (default: torch's setting).
+        threads: onnxruntime intra-op threads (default: torch's setting).
 
     Raises:
         PrecisionError: unknown precision, or it cannot run on this machine or detector.
@@ -288,6 +352,8 @@ def apply_precision(
     if precision == "auto":
         backend = "torch" if hasattr(detector.model, "dense_dtype") else "onnx"
         precision = resolve_precision(precision, detector.device.type, backend)
+        if backend == "torch" and precision == "fp32" and auto_runtime(detector.device.type) == "onnx":
+            return _use_onnxruntime(detector, cache_dir, threads)
     if precision == "fp32":
         return detector
     if precision == "bf16":

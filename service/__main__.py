@@ -101,30 +101,26 @@ def load_backend(detector: Any, settings: ServiceSettings) -> Any:
 
     ``--precision bf16|int8`` (``model/precision.py``) applies to the torch backend; int8's quantised graph
     is cached in ``--onnx-dir`` when one is given. ``auto`` (the default) is bf16 on a CPU with native
-    bfloat16 and the torch backend, else fp32.
+    bfloat16, else fp32 in onnxruntime where it is installed (graphs cached per model, in ``--onnx-dir`` or
+    under ``$E3GRASP_CACHE_DIR``), else fp32 in torch.
 
     Raises:
         WeightsLoadError: the ONNX graphs are missing, unreadable or do not fit the model.
     """
-    from model.precision import resolve_precision
+    if settings.backend == "onnx":
+        from model.onnx_backend import OnnxBackendError, use_onnx_backend
 
-    precision = resolve_precision(settings.precision, settings.device, settings.backend)
-    if precision != "fp32":
-        from model.precision import PrecisionError, apply_precision
-
-        cache = Path(settings.onnx_dir) if settings.onnx_dir else None
         try:
-            return apply_precision(detector, precision, cache_dir=cache, threads=settings.num_threads)
-        except PrecisionError as err:
-            raise WeightsLoadError(f"precision {precision}: {err}") from err
-    if settings.backend != "onnx":
-        return detector
-    from model.onnx_backend import OnnxBackendError, use_onnx_backend
+            return use_onnx_backend(detector, settings.onnx_dir, threads=settings.num_threads)
+        except OnnxBackendError as err:
+            raise WeightsLoadError(f"onnx backend: {err}") from err
+    from model.precision import PrecisionError, apply_precision
 
+    cache = Path(settings.onnx_dir) if settings.onnx_dir else None
     try:
-        return use_onnx_backend(detector, settings.onnx_dir, threads=settings.num_threads)
-    except OnnxBackendError as err:
-        raise WeightsLoadError(f"onnx backend: {err}") from err
+        return apply_precision(detector, settings.precision, cache_dir=cache, threads=settings.num_threads)
+    except PrecisionError as err:
+        raise WeightsLoadError(f"precision {settings.precision}: {err}") from err
 
 
 async def serve(settings: ServiceSettings, detector: Any) -> int:

@@ -41,11 +41,14 @@ class ServiceSettings(BaseSettings):
     num_threads: int = Field(2, ge=1, le=256, description="torch intra-op threads of the inference worker")
     backend: Literal["torch", "onnx"] = Field("torch", description="network runtime: torch, or onnxruntime (CPU)")
     onnx_dir: str | None = Field(
-        None, description="--backend onnx: folder of exported graphs (exported there at start-up when empty)"
+        None,
+        description="folder of exported onnxruntime graphs for --backend onnx, precision int8 and auto's "
+        "onnxruntime path (exported there at start-up when it lacks this model's)",
     )
     precision: Literal["auto", "fp32", "bf16", "int8"] = Field(
         "auto",
-        description="dense-pass precision: auto (bf16 on CPUs with native bf16, else fp32), fp32, bf16 "
+        description="dense-pass precision: auto (bf16 on CPUs with native bf16, else fp32 in onnxruntime where "
+        "installed), fp32 (torch), bf16 "
         "(AMX/AVX-512 BF16 CPUs) or int8 (onnxruntime, CPU)",
     )
     max_batch_size: int = Field(4, ge=1, le=64, description="most frames per network call")

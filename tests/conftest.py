@@ -57,3 +57,15 @@ def _restore_flush_denormal():
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_flush_denormal(False)
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """Undo a test's change of torch's intra-op threads (``use_onnx_backend`` sets them to 1)."""
+    import sys
+
+    torch = sys.modules.get("torch")
+    threads = torch.get_num_threads() if torch is not None else None
+    yield
+    if torch is not None and threads is not None and torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)

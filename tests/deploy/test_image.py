@@ -66,7 +66,7 @@ def sample_frame() -> tuple[np.ndarray, np.ndarray, dict[str, float], float]:
 # The in-process detector, run inside the container (the image's own code, weights and sample copy), so
 # the comparison holds whatever state the host's tree is in.
 REFERENCE = f"""
-import hashlib, json, pathlib, torch, e3grasp
+import hashlib, json, os, pathlib, torch, e3grasp
 from model.cli_detect import read_depth, read_intrinsics, read_rgb
 from model.detector import GraspDetector
 from model.precision import apply_precision
@@ -74,7 +74,8 @@ from model.types import DetectOptions
 torch.set_num_threads(1)
 sample = pathlib.Path(e3grasp.__file__).parent / "samples" / "scene_0000"
 k = read_intrinsics(sample / "intrinsics.json")
-detector = apply_precision(GraspDetector.from_weights(), "auto")  # the server's default precision
+# the server's default precision, with the graphs the image exported at build time (E3GRASP_ONNX_DIR)
+detector = apply_precision(GraspDetector.from_weights(), "auto", cache_dir=os.environ.get("E3GRASP_ONNX_DIR"))
 result = detector.detect(read_rgb(sample / "rgb.png"), read_depth(sample / "depth.png"), k,
                          k.get("depth_scale", 0.001), DetectOptions(max_grasps={TOP_K}))
 g = result.grasps

@@ -12,6 +12,7 @@ import torch
 from benchmarks.frames import tabletop_frame
 from model.cli_detect import build_parser
 from model.detector import GraspDetector
+from model.onnx_backend import recorded_model_id
 from model.precision import (
     INT8_FILE,
     PRECISIONS,
@@ -131,19 +132,76 @@ def test_flags_exist_on_detect_serve_and_bench() -> None:
     assert bench_parser().parse_args([]).precision == "auto"
 
 
-def test_auto_is_bf16_exactly_where_the_cpu_has_native_bf16(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_auto_is_bf16_exactly_where_the_cpu_has_native_bf16(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     from service.__main__ import load_backend
     from service.config import parse_settings
 
     monkeypatch.delenv("E3GRASP_PRECISION", raising=False)
+    monkeypatch.setenv("E3GRASP_CACHE_DIR", str(tmp_path))
     settings = parse_settings(["--random-init"])
     assert settings.precision == "auto"
     detector = load_backend(_detector(), settings)
     expected = "bf16" if bf16_supported() else "fp32"
     assert detector.model_id.endswith("+bf16") == (expected == "bf16")
+    # Without native bf16, auto's fp32 network runs in onnxruntime (installed with the serve lock).
+    assert detector.model_id.endswith("+onnx") == (expected == "fp32")
     assert resolve_precision("auto") == expected
     # onnxruntime and CUDA run fp32; explicit precisions pass through.
     assert resolve_precision("auto", backend="onnx") == resolve_precision("auto", device="cuda") == "fp32"
     assert [resolve_precision(p) for p in ("fp32", "bf16", "int8")] == ["fp32", "bf16", "int8"]
     onnx_settings = parse_settings(["--random-init", "--backend", "onnx"])  # auto with onnx is not an error
     assert onnx_settings.precision == "auto"
+
+
+def test_auto_runtime_is_onnxruntime_only_for_fp32_on_the_cpu(monkeypatch: pytest.MonkeyPatch) -> None:
+    import model.precision as precision
+
+    for has_bf16, has_ort, device, backend, expected in [
+        (False, True, "cpu", "torch", "onnx"),
+        (True, True, "cpu", "torch", "torch"),  # torch's bf16 pass is the faster one
+        (False, False, "cpu", "torch", "torch"),  # no onnxruntime installed: torch fp32
+        (False, True, "cuda", "torch", "torch"),
+        (True, True, "cpu", "onnx", "onnx"),
+    ]:
+        monkeypatch.setattr(precision, "bf16_supported", lambda has_bf16=has_bf16: has_bf16)
+        monkeypatch.setattr(precision, "onnxruntime_available", lambda has_ort=has_ort: has_ort)
+        assert precision.auto_runtime(device, backend) == expected, (has_bf16, has_ort, device, backend)
+
+
+def test_auto_without_bf16_exports_once_per_model_and_matches_torch(monkeypatch: pytest.MonkeyPatch,
+                                                                     tmp_path: Path) -> None:  # fmt: skip
+    import model.precision as precision
+
+    monkeypatch.setattr(precision, "bf16_supported", lambda: False)
+    monkeypatch.setenv("E3GRASP_CACHE_DIR", str(tmp_path))
+    reference = _detector()  # torch fp32
+    detector = apply_precision(_detector(), "auto")
+    assert detector.model_id == f"{reference.model_id}+onnx" and detector.card["precision"] == "fp32"
+    assert type(detector.model).__name__ == "OnnxE3GNet" and torch.get_num_threads() == 1
+    folder = tmp_path / "onnx" / f"{reference.model_id}-{SIZE[0]}x{SIZE[1]}"
+    graph = folder / "e3gnet_dense.onnx"
+    assert graph.is_file() and (folder / "e3gnet_regional_head.onnx").is_file()
+    assert not [p for p in folder.iterdir() if p.name.startswith(".export-")]  # the staging folder is gone
+    # Same network, another runtime: the same grasps up to float rounding.
+    rgb, depth, k = tabletop_frame(320, 192)
+    want, got = reference.detect(rgb, depth, k), detector.detect(rgb, depth, k)
+    assert len(got.grasps) == len(want.grasps) > 0
+    np.testing.assert_allclose(got.grasps.scores, want.grasps.scores, atol=1e-4)
+    np.testing.assert_allclose(got.grasps.translations, want.grasps.translations, atol=1e-5)
+    # A second start reads the cache; other weights with the same config and cache export their own graphs.
+    stamp = graph.stat().st_mtime_ns
+    assert apply_precision(_detector(), "auto").model_id == detector.model_id and graph.stat().st_mtime_ns == stamp
+    other = GraspDetector.random_init("tiny", seed=1, input_size=SIZE)  # other weights, the same config
+    assert apply_precision(other, "auto", cache_dir=folder).model_id == "random-init-tiny-seed1+onnx"
+    assert graph.stat().st_mtime_ns != stamp and recorded_model_id(graph) == "random-init-tiny-seed1"
+
+
+def test_auto_falls_back_to_torch_where_the_cache_cannot_be_written(monkeypatch: pytest.MonkeyPatch,
+                                                                   tmp_path: Path) -> None:  # fmt: skip
+    import model.precision as precision
+
+    monkeypatch.setattr(precision, "bf16_supported", lambda: False)
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    detector = apply_precision(_detector(), "auto", cache_dir=blocker / "graphs")
+    assert not detector.model_id.endswith("+onnx") and type(detector.model).__name__ == "E3GNet"
