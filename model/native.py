@@ -34,9 +34,10 @@ __all__ = [
     "sensor_box_counts",
 ]
 
-_DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
-_INTS = np.ctypeslib.ndpointer(dtype=np.int64, flags="C_CONTIGUOUS")
-_I64, _F64 = ctypes.c_int64, ctypes.c_double
+# Arrays travel as bare addresses (``_address``): ctypes' ndpointer checks cost ~3 us an argument, 0.4 ms a
+# frame over the calls, and every array here has already been made C-contiguous of the right dtype by
+# ``_shaped`` or allocated here. The callers hold a name on each array until the call returns.
+_PTR, _I64, _F64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
 # e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
 _TOO_LARGE = 3
 # Depth dtypes e3g_sensor_box_counts reads, by its dtype code.
@@ -72,31 +73,29 @@ def _library() -> ctypes.CDLL | None:
         return None
     lib.e3g_grasp_collisions.restype = ctypes.c_int
     lib.e3g_grasp_collisions.argtypes = [
-        *[_DOUBLES] * 3, _I64,  # coordinate rows, points
-        _DOUBLES, _DOUBLES, _F64,  # origin, spread, voxel size
-        *[_DOUBLES] * 4, _I64,  # rotations, translations, widths, depths, grasps
+        *[_PTR] * 3, _I64,  # coordinate rows (float64), points
+        _PTR, _PTR, _F64,  # origin, spread (float64), voxel size
+        *[_PTR] * 4, _I64,  # rotations, translations, widths, depths (float64), grasps
         *[_F64] * 5,  # height, finger width, palm depth, palm thickness, approach distance
-        _INTS, _INTS,  # between, colliding (out)
+        _PTR, _PTR,  # between, colliding (int64, out)
     ]  # fmt: skip
     lib.e3g_depth_cloud.restype = ctypes.c_int64
     lib.e3g_depth_cloud.argtypes = [
-        np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"), _I64, _I64, *[_F64] * 4,  # depth, h, w, K
-        _I64, *[_DOUBLES] * 3,  # capacity,  # x, y, z rows (out)
+        _PTR, _I64, _I64, *[_F64] * 4,  # depth (float32), h, w, K
+        _I64, *[_PTR] * 3,  # capacity, x, y, z rows (float64, out)
     ]  # fmt: skip
     lib.e3g_farthest_points.restype = ctypes.c_int
     lib.e3g_farthest_points.argtypes = [
-        np.ctypeslib.ndpointer(dtype=np.float32, flags="C_CONTIGUOUS"),
-        np.ctypeslib.ndpointer(dtype=np.uint8, flags="C_CONTIGUOUS"),
-        _INTS, _I64, _I64, _I64, _INTS,
+        _PTR, _PTR, _PTR, _I64, _I64, _I64, _PTR,  # distances (float32), inside (uint8), first, b, m, k, picks (int64)
     ]  # fmt: skip
     lib.e3g_area_downsample_u8.restype = ctypes.c_int
-    lib.e3g_area_downsample_u8.argtypes = [ctypes.c_void_p, _I64, _I64, _I64, _I64, ctypes.c_void_p]
+    lib.e3g_area_downsample_u8.argtypes = [_PTR, _I64, _I64, _I64, _I64, _PTR]
     lib.e3g_sensor_box_counts.restype = ctypes.c_int
     lib.e3g_sensor_box_counts.argtypes = [
-        ctypes.c_void_p, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
-        _I64, *[_INTS] * 5,  # boxes; window u0, v0, columns, rows, stride
-        *[_DOUBLES] * 6,  # z near, z far (raw units), rotations, translations, low, high
-        _DOUBLES,  # counts (out)
+        _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
+        _I64, *[_PTR] * 5,  # boxes; window u0, v0, columns, rows, stride (int64)
+        *[_PTR] * 6,  # z near, z far (raw units), rotations, translations, low, high (float64)
+        _PTR,  # counts (float64, out)
     ]  # fmt: skip
     return lib
 
@@ -112,6 +111,11 @@ def _shaped(values: np.ndarray, shape: tuple[int, ...], name: str, dtype: type =
     if array.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
     return array
+
+
+def _address(array: np.ndarray) -> int:
+    """The address of a C-contiguous array's first element (the caller keeps the array alive)."""
+    return int(array.__array_interface__["data"][0])
 
 
 def _check(status: int, name: str) -> None:
@@ -137,7 +141,7 @@ def area_downsample(image: np.ndarray, factor: int) -> np.ndarray | None:
         return None
     source = np.ascontiguousarray(image)
     out = np.empty((h // factor, w // factor, channels), dtype=np.uint8)
-    _check(lib.e3g_area_downsample_u8(source.ctypes.data, h, w, channels, factor, out.ctypes.data), "area_downsample")
+    _check(lib.e3g_area_downsample_u8(_address(source), h, w, channels, factor, _address(out)), "area_downsample")
     return out
 
 
@@ -159,8 +163,10 @@ def farthest_points(distances: np.ndarray, inside: np.ndarray, first: np.ndarray
     b, m, _ = distances.shape
     matrix = _shaped(distances, (b, m, m), "distances", np.float32)
     mask = _shaped(inside, (b, m), "inside", np.uint8)
+    start = _shaped(first, (b,), "first", np.int64)
     picks = np.empty((b, k), dtype=np.int64)
-    _check(lib.e3g_farthest_points(matrix, mask, _shaped(first, (b,), "first", np.int64), b, m, k, picks), "fps")
+    status = lib.e3g_farthest_points(_address(matrix), _address(mask), _address(start), b, m, k, _address(picks))
+    _check(status, "fps")
     return picks
 
 
@@ -178,7 +184,10 @@ def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, floa
     h, w = image.shape
     # Sized exactly (a cheap count first), so the rows are one contiguous (3, P) block.
     rows = np.empty((3, int(np.count_nonzero(image > 0))), dtype=np.float64)
-    count = lib.e3g_depth_cloud(image, h, w, *map(float, intrinsics), rows.shape[1], rows[0], rows[1], rows[2])
+    x, y, z = rows  # contiguous rows of a C-contiguous block
+    count = lib.e3g_depth_cloud(
+        _address(image), h, w, *map(float, intrinsics), rows.shape[1], _address(x), _address(y), _address(z)
+    )
     if count < 0:
         raise MemoryError("e3g_depth_cloud: out of memory")
     if count != rows.shape[1]:
@@ -215,12 +224,15 @@ def grasp_collision_counts(
         raise ValueError(f"columns must have shape (3, P), got {rows.shape}")
     between = np.zeros(n, dtype=np.int64)
     colliding = np.zeros(n, dtype=np.int64)
-    status = lib.e3g_grasp_collisions(
-        rows[0], rows[1], rows[2], rows.shape[1], _shaped(origin, (3,), "origin"), _shaped(spread, (3,), "spread"),
-        float(voxel_size) if voxel_size is not None else 0.0,
+    arrays = (
+        *rows, _shaped(origin, (3,), "origin"), _shaped(spread, (3,), "spread"),
         _shaped(rotations, (n, 3, 3), "rotations"), _shaped(translations, (n, 3), "translations"),
-        _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"), n,
-        *(float(value) for value in geometry), between, colliding,
+        _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"), between, colliding,
+    )  # fmt: skip
+    x, y, z, first, extent, rot, trans, width, depth, *out = (_address(a) for a in arrays)
+    status = lib.e3g_grasp_collisions(
+        x, y, z, rows.shape[1], first, extent, float(voxel_size) if voxel_size is not None else 0.0,
+        rot, trans, width, depth, n, *(float(value) for value in geometry), *out,
     )  # fmt: skip
     if status == _TOO_LARGE:  # a cloud spread over tens of metres: the numpy passes take it
         return None
@@ -261,11 +273,14 @@ def sensor_box_counts(
     u0, v0, cols, rows, stride = (
         _shaped(part, (b,), name, np.int64) for part, name in zip(windows, names, strict=True)
     )
-    status = lib.e3g_sensor_box_counts(
-        image.ctypes.data, code, image.shape[0], image.shape[1], float(depth_scale), *map(float, intrinsics),
-        b, u0, v0, cols, rows, stride, _shaped(depth_range[0], (b,), "z_near"), _shaped(depth_range[1], (b,), "z_far"),
+    arrays = (
+        u0, v0, cols, rows, stride, _shaped(depth_range[0], (b,), "z_near"), _shaped(depth_range[1], (b,), "z_far"),
         _shaped(rotations, (b, 3, 3), "rotations"), _shaped(translations, (b, 3), "translations"),
         _shaped(low, (b, 3), "low"), _shaped(high, (b, 3), "high"), counts,
+    )  # fmt: skip
+    status = lib.e3g_sensor_box_counts(
+        _address(image), code, image.shape[0], image.shape[1], float(depth_scale), *map(float, intrinsics),
+        b, *(_address(a) for a in arrays),
     )  # fmt: skip
     _check(status, "e3g_sensor_box_counts")
     return counts
