@@ -378,6 +378,20 @@ E3G_API int64_t e3g_depth_cloud(const float *depth, int64_t h, int64_t w, double
  * for f = 2 (its SIMD path), else the nearest integer (ties to even) of sum * (1.0f / f^2) in float.
  * dst is (h / f, w / f, channels); h and w must be multiples of f.
  */
+/* Sum the f pixels of every output pixel of one row of vertical sums. Inlined with constant f and channels
+ * (the common 4x RGB case) the loops unroll; with run-time ones they stay generic. */
+static inline void area_row_sums(const uint16_t *rows, int64_t ow, int64_t f, int64_t channels, uint32_t *acc) {
+    for (int64_t ox = 0; ox < ow; ox++) {
+        const uint16_t *block = rows + ox * f * channels;
+        uint32_t *out = acc + ox * channels;
+        for (int64_t ch = 0; ch < channels; ch++) {
+            uint32_t sum = 0;
+            for (int64_t dx = 0; dx < f; dx++) sum += block[dx * channels + ch];
+            out[ch] = sum;
+        }
+    }
+}
+
 E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int64_t channels, int64_t f,
                                    uint8_t *dst) {
     if (f < 1 || channels < 1 || h < 0 || w < 0 || h % f != 0 || w % f != 0 || f > 256) return E3G_BAD_ARGUMENT; /* f rows of 255 fit uint16 */
@@ -385,6 +399,12 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
     uint32_t *acc = malloc((size_t)(row_values > 0 ? row_values : 1) * sizeof(uint32_t));
     if (!acc) return E3G_NO_MEMORY;
     const float scale = 1.0f / (float)(f * f);
+    /* f * f a power of two: acc * scale is exact, so lrintf's ties-to-even rounding is integer arithmetic. */
+    int shift = -1;
+    if (f > 2 && (f & (f - 1)) == 0) {
+        shift = 0;
+        while ((INT64_C(1) << shift) < f * f) shift++;
+    }
     const int64_t in_values = w * channels;
     /* Sums of f rows, value by value (contiguous: the compiler vectorises it), then of f pixels. */
     uint16_t *rows = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
@@ -399,18 +419,20 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
             const uint8_t *row = first + dy * in_values;
             for (int64_t i = 0; i < in_values; i++) rows[i] = (uint16_t)(rows[i] + row[i]);
         }
-        for (int64_t ox = 0; ox < ow; ox++) {
-            const uint16_t *block = rows + ox * f * channels;
-            uint32_t *out = acc + ox * channels;
-            for (int64_t ch = 0; ch < channels; ch++) {
-                uint32_t sum = 0;
-                for (int64_t dx = 0; dx < f; dx++) sum += block[dx * channels + ch];
-                out[ch] = sum;
-            }
-        }
+        if (f == 4 && channels == 3)
+            area_row_sums(rows, ow, 4, 3, acc);
+        else
+            area_row_sums(rows, ow, f, channels, acc);
         uint8_t *target = dst + oy * row_values;
         if (f == 2) {
             for (int64_t i = 0; i < row_values; i++) target[i] = (uint8_t)((acc[i] + 2) >> 2);
+        } else if (shift > 0) {
+            const uint32_t half = UINT32_C(1) << (shift - 1), low = (UINT32_C(1) << shift) - 1;
+            for (int64_t i = 0; i < row_values; i++) {
+                const uint32_t q = acc[i] >> shift, r = acc[i] & low;
+                const uint32_t rounded = q + (uint32_t)((r > half) | ((r == half) & (q & 1u)));
+                target[i] = (uint8_t)(rounded > 255 ? 255 : rounded);
+            }
         } else {
             for (int64_t i = 0; i < row_values; i++) {
                 const long q = lrintf((float)acc[i] * scale);

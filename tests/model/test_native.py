@@ -17,10 +17,12 @@ def test_equals_opencv_inter_area_for_integer_scales(factor: int) -> None:
     rng = np.random.default_rng(factor)
     for trial in range(6):
         h, w = factor * int(rng.integers(8, 120)), factor * int(rng.integers(8, 160))
-        image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        channels = (3, 3, 3, 3, 1, 4)[trial]  # RGB (the unrolled 4x path), then the generic loops
+        image = rng.integers(0, 256, (h, w, channels), dtype=np.uint8)
         if trial % 2:
             image = image // 64 * 64  # block sums that land exactly between two integers: the rounding rule
         expected = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+        expected = expected.reshape(h // factor, w // factor, channels)  # OpenCV drops a single channel's axis
         got = native.area_downsample(image, factor)
         assert got is not None
         np.testing.assert_array_equal(got, expected)
