@@ -31,6 +31,7 @@ __all__ = [
     "farthest_points",
     "grasp_collision_counts",
     "library_path",
+    "network_input",
     "sensor_box_counts",
 ]
 
@@ -96,6 +97,11 @@ def _library() -> ctypes.CDLL | None:
         _I64, *[_PTR] * 5,  # boxes; window u0, v0, columns, rows, stride (int64)
         *[_PTR] * 6,  # z near, z far (raw units), rotations, translations, low, high (float64)
         _PTR,  # counts (float64, out)
+    ]  # fmt: skip
+    lib.e3g_network_input.restype = ctypes.c_int
+    lib.e3g_network_input.argtypes = [
+        _PTR, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, channels last, depth, median, intrinsics (float32)
+        _I64, _I64, _I64, ctypes.c_float, ctypes.c_float, _PTR,  # b, h, w, scale, clip, out (float32)
     ]  # fmt: skip
     return lib
 
@@ -284,3 +290,36 @@ def sensor_box_counts(
     )  # fmt: skip
     _check(status, "e3g_sensor_box_counts")
     return counts
+
+
+def network_input(
+    rgb: np.ndarray,
+    channels_last: bool,
+    depth: np.ndarray,
+    median: np.ndarray,
+    intrinsics: np.ndarray,
+    scale: float,
+    clip: float,
+) -> np.ndarray | None:
+    """(B, 6, H, W) float32 network input (:func:`model.preprocess.build_input`'s values), or None without the kernels.
+
+    Args:
+        rgb: float32 in [0, 1], (B, H, W, 3) when ``channels_last``, else (B, 3, H, W).
+        depth: (B, H, W) float32 metres, 0 = invalid.
+        median: (B,) each frame's depth median; intrinsics: (B, 4) fx, fy, cx, cy.
+        scale, clip: the depth normalisation (``InputConfig.depth_norm_scale``, ``depth_clip``).
+    """
+    lib = _library()
+    if lib is None or depth.ndim != 3:
+        return None
+    b, h, w = depth.shape
+    colour = _shaped(rgb, (b, h, w, 3) if channels_last else (b, 3, h, w), "rgb", np.float32)
+    arrays = (
+        colour, _shaped(depth, (b, h, w), "depth", np.float32), _shaped(median, (b,), "median", np.float32),
+        _shaped(intrinsics, (b, 4), "intrinsics", np.float32),
+    )  # fmt: skip
+    out = np.empty((b, 6, h, w), dtype=np.float32)
+    first, z, middle, k = (_address(a) for a in arrays)
+    status = lib.e3g_network_input(first, int(channels_last), z, middle, k, b, h, w, scale, clip, _address(out))
+    _check(status, "e3g_network_input")
+    return out

@@ -7,6 +7,7 @@
  *
  *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
  *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
+ *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
  *
  * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
  * it where it installs the package) but never imported as a module.
@@ -478,5 +479,50 @@ E3G_API int e3g_farthest_points(const float *distances, const uint8_t *inside, c
         }
     }
     free(dist);
+    return E3G_OK;
+}
+
+/*
+ * The 6-channel network input of model.preprocess.build_input, in float32 as torch computes it: the RGB
+ * channels as given, the normalised depth ((z - median) / scale, clamped to [-clip, clip], 0 where z <= 0)
+ * and the ray grid ((u - cx) / fx, (v - cy) / fy). rgb: (b, h, w, 3) when channels_last, else (b, 3, h, w);
+ * depth: (b, h, w); median: (b,); intrinsics: (b, 4) fx, fy, cx, cy; out: (b, 6, h, w).
+ */
+E3G_API int e3g_network_input(const float *rgb, int channels_last, const float *depth, const float *median,
+                              const float *intrinsics, int64_t b, int64_t h, int64_t w, float scale, float clip,
+                              float *out) {
+    if (b < 0 || h < 0 || w < 0 || !(scale > 0.0f)) return E3G_BAD_ARGUMENT;
+    const int64_t plane = h * w;
+    for (int64_t f = 0; f < b; f++) {
+        float *x = out + f * 6 * plane;
+        const float *source = rgb + f * 3 * plane;
+        if (channels_last) {
+            for (int64_t i = 0; i < plane; i++) {
+                x[i] = source[3 * i];
+                x[plane + i] = source[3 * i + 1];
+                x[2 * plane + i] = source[3 * i + 2];
+            }
+        } else {
+            memcpy(x, source, (size_t)(3 * plane) * sizeof(float));
+        }
+        const float *z = depth + f * plane;
+        const float m = median[f];
+        float *normalised = x + 3 * plane;
+        for (int64_t i = 0; i < plane; i++) {
+            const float v = (z[i] - m) / scale;
+            const float clamped = v < -clip ? -clip : (v > clip ? clip : v);
+            normalised[i] = z[i] > 0.0f ? clamped : 0.0f;
+        }
+        const float fx = intrinsics[4 * f], fy = intrinsics[4 * f + 1];
+        const float cx = intrinsics[4 * f + 2], cy = intrinsics[4 * f + 3];
+        float *ray_x = x + 4 * plane, *ray_y = x + 5 * plane;
+        for (int64_t v = 0; v < h; v++) {
+            const float y = ((float)v - cy) / fy;
+            for (int64_t u = 0; u < w; u++) {
+                ray_x[v * w + u] = ((float)u - cx) / fx;
+                ray_y[v * w + u] = y;
+            }
+        }
+    }
     return E3G_OK;
 }

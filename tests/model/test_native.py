@@ -63,3 +63,38 @@ def test_the_kernel_wrappers_refuse_arrays_of_the_wrong_length() -> None:
     assert native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), windows, ranges, *boxes) is not None
     with pytest.raises(ValueError, match="stride"):
         native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), (*windows[:4], np.array([1])), ranges, *boxes)
+
+
+def test_network_input_equals_torch_build_input(monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from model.preprocess import build_input
+
+    config = E3GNetConfig().input
+    rng = np.random.default_rng(0)
+    for trial in range(12):
+        b, h, w = int(rng.integers(1, 4)), int(rng.integers(16, 200)), int(rng.integers(16, 330))
+        colour = rng.integers(0, 256, (b, h, w, 3), dtype=np.uint8)
+        rgb = torch.from_numpy(colour).permute(0, 3, 1, 2).float().div_(255.0)  # collate's channels-last memory
+        if trial % 3 == 0:
+            rgb = rgb.contiguous()
+        depth = torch.from_numpy(rng.uniform(0.1, 2.5, (b, 1, h, w)).astype(np.float32))
+        depth[torch.from_numpy(rng.random((b, 1, h, w)) < 0.2)] = 0.0  # holes
+        k = torch.tensor(rng.uniform([100, 100, 0, 0], [900, 900, w, h], (b, 4)), dtype=torch.float32)
+        compiled = build_input(rgb, depth, k, config)
+        with monkeypatch.context() as patch:
+            patch.setattr(native, "_library", lambda: None)
+            reference = build_input(rgb, depth, k, config)
+        assert compiled.shape == (b, 6, h, w) and compiled.is_contiguous()
+        assert torch.equal(compiled, reference), trial
+    # Tensors that need a gradient, or live elsewhere, take torch's path (the same function, differentiable).
+    rgb.requires_grad_(True)
+    assert build_input(rgb, depth, k, config).requires_grad
+
+
+def test_network_input_refuses_arrays_of_the_wrong_shape() -> None:
+    depth = np.ones((1, 8, 8), np.float32)
+    with pytest.raises(ValueError, match="rgb"):
+        native.network_input(np.zeros((1, 8, 8, 4), np.float32), True, depth, np.ones(1), np.ones((1, 4)), 0.2, 3.0)
+    with pytest.raises(ValueError, match="intrinsics"):
+        native.network_input(np.zeros((1, 3, 8, 8), np.float32), False, depth, np.ones(1), np.ones(4), 0.2, 3.0)
