@@ -32,6 +32,7 @@ __all__ = [
     "grasp_collision_counts",
     "library_path",
     "network_input",
+    "region_features",
     "sensor_box_counts",
 ]
 
@@ -102,6 +103,11 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_network_input.argtypes = [
         _PTR, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, channels last, depth, median, intrinsics (float32)
         _I64, _I64, _I64, ctypes.c_float, ctypes.c_float, _PTR,  # b, h, w, scale, clip, out (float32)
+    ]  # fmt: skip
+    lib.e3g_region_features.restype = ctypes.c_int
+    lib.e3g_region_features.argtypes = [
+        _PTR, *[_I64] * 4, *[_I64] * 3,  # input (float32), b, c, h, w, element strides of c, y, x
+        _PTR, _I64, _I64, _I64, _PTR,  # grid (float32), regions, cells, out channels, out (float32)
     ]  # fmt: skip
     return lib
 
@@ -323,3 +329,31 @@ def network_input(
     status = lib.e3g_network_input(first, int(channels_last), z, middle, k, b, h, w, scale, clip, _address(out))
     _check(status, "e3g_network_input")
     return out
+
+
+def region_features(features: np.ndarray, strides: tuple[int, int, int], grid: np.ndarray, out: np.ndarray) -> bool:
+    """Bilinear region samples (``grid_sample``'s values) into ``out[:, :C]``; False without the kernels.
+
+    Args:
+        features: (B, C, H, W) float32 whose frames are C·H·W contiguous values each (NCHW or channels-last
+            memory); ``strides`` are the element strides of its channel, row and column axes.
+        grid: (B, R, S, 2) float32 sampling points (x, y) in [−1, 1]: S cells for each of R regions.
+        out: (B·R, C_out, S) float32, C_out ≥ C, C-contiguous: the first C channels are written.
+    """
+    lib = _library()
+    if lib is None or features.ndim != 4 or features.dtype != np.float32:
+        return False
+    b, c, h, w = features.shape
+    if grid.ndim != 4:
+        raise ValueError(f"grid must have shape (B, R, S, 2), got {grid.shape}")
+    points = _shaped(grid, (b, grid.shape[1], grid.shape[2], 2), "grid", np.float32)
+    regions, cells = points.shape[1], points.shape[2]
+    if out.dtype != np.float32 or not out.flags.c_contiguous or out.ndim != 3 or out.shape[0] != b * regions:
+        raise ValueError(f"out must be C-contiguous float32 of shape ({b * regions}, >= {c}, {cells})")
+    if out.shape[1] < c or out.shape[2] != cells:
+        raise ValueError(f"out must have shape ({b * regions}, >= {c}, {cells}), got {out.shape}")
+    status = lib.e3g_region_features(
+        _address(features), b, c, h, w, *strides, _address(points), regions, cells, out.shape[1], _address(out)
+    )
+    _check(status, "e3g_region_features")
+    return True

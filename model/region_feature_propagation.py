@@ -249,6 +249,31 @@ def sample_regions(
     return out.view(b, c, k, grid_size, grid_size).permute(0, 2, 1, 3, 4)
 
 
+def _native_region_features(features: torch.Tensor, grid: torch.Tensor, grid_size: int) -> torch.Tensor | None:
+    """(B·K, D + 2, s, s) with the D bilinear feature channels sampled by the compiled kernel, or None.
+
+    The values of :func:`sample_regions` to float rounding (torch's kernel may fuse multiply-adds), written
+    straight into the regional head's input. Only for CPU float32 tensors that need no gradient, outside
+    tracing.
+    """
+    tensors = (features, grid)
+    if not all(t.device.type == "cpu" and t.dtype == torch.float32 and not t.requires_grad for t in tensors):
+        return None
+    if features.dim() != 4 or torch.jit.is_tracing() or not native.available():
+        return None
+    # Channels-last memory lets the kernel's channel loop vectorise: an NCHW map (onnxruntime's) is
+    # transposed first, which costs less than it saves (0.42 vs 0.19 ms for the sampling itself).
+    features = features.contiguous(memory_format=torch.channels_last)
+    b, d = features.shape[:2]
+    k = grid.shape[1] // grid_size
+    out = torch.empty(b * k, d + 2, grid_size, grid_size)
+    cells = grid.reshape(b, k, grid_size * grid_size, 2).numpy()
+    filled = native.region_features(
+        features.numpy(), tuple(features.stride()[1:]), cells, out.numpy().reshape(b * k, d + 2, -1)
+    )
+    return out if filled else None
+
+
 def propagate_region_features(
     features: torch.Tensor,
     depth_m: torch.Tensor,
@@ -279,9 +304,16 @@ def propagate_region_features(
     radius_m = config.region_radius * (scale if isinstance(scale, torch.Tensor) else torch.full_like(centers_z, scale))
     radius_px = radius_m * fx.view(-1, 1) / centers_z.clamp(min=0.05)
     grid = region_grid(centers_uv, theta, radius_px, config.grid_size, (h, w))
-    feats = sample_regions(features, grid, config.grid_size, config.align_corners)
     patch = sample_regions(depth_m, grid, config.grid_size, config.align_corners, mode="nearest")
-    valid = (patch > 0).to(feats.dtype)
+    valid = (patch > 0).to(features.dtype)
     # Region-local geometry: depth relative to the centre, in units of the region radius.
     rel = ((patch - centers_z[..., None, None, None]) / radius_m[..., None, None, None]).clamp(-3, 3) * valid
+    if not config.align_corners:
+        regions = _native_region_features(features, grid, config.grid_size)
+        if regions is not None:
+            d = features.shape[1]
+            regions[:, d] = rel.flatten(0, 2)
+            regions[:, d + 1] = valid.flatten(0, 2)
+            return regions
+    feats = sample_regions(features, grid, config.grid_size, config.align_corners)
     return torch.cat([feats, rel, valid], dim=2).flatten(0, 1)

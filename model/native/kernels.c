@@ -8,6 +8,7 @@
  *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
  *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
  *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
+ *   e3g_region_features   <->  torch.nn.functional.grid_sample (bilinear, zero padding, align_corners off)
  *
  * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
  * it where it installs the package) but never imported as a module.
@@ -524,5 +525,75 @@ E3G_API int e3g_network_input(const float *rgb, int channels_last, const float *
             }
         }
     }
+    return E3G_OK;
+}
+
+/*
+ * Region features as torch.nn.functional.grid_sample(input, grid, "bilinear", "zeros", align_corners=False)
+ * samples them (model.region_feature_propagation.sample_regions), written region by region: x = (gx + 1) *
+ * (w / 2) - 0.5, corner weights from floor(x), the four corners summed in the order nw, ne, sw, se, a corner
+ * outside the map contributing zero. torch's vectorised kernel computes the same expressions but its
+ * compiler may fuse them into FMA instructions, so values agree to float rounding (~1e-6 relative).
+ * input: b frames of c channels, element strides stride_c, stride_y, stride_x within a frame of c*h*w
+ * values (NCHW or channels-last); grid: (b, regions * cells, 2) (x, y), each region's cells in a row;
+ * out: (b * regions, out_channels, cells): the first c channels are written, the others left alone.
+ */
+E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_t h, int64_t w, int64_t stride_c,
+                                int64_t stride_y, int64_t stride_x, const float *grid, int64_t regions,
+                                int64_t cells, int64_t out_channels, float *out) {
+    if (b < 0 || c < 0 || h < 1 || w < 1 || regions < 0 || cells < 0 || out_channels < c) return E3G_BAD_ARGUMENT;
+    /* per cell of one region: the element offsets of its four corners and their weights (0 for one outside) */
+    int64_t *offsets = malloc((size_t)(cells > 0 ? 4 * cells : 1) * sizeof(int64_t));
+    float *weights = malloc((size_t)(cells > 0 ? 4 * cells : 1) * sizeof(float));
+    if (!offsets || !weights) {
+        free(offsets);
+        free(weights);
+        return E3G_NO_MEMORY;
+    }
+    const float half_w = (float)w / 2.0f, half_h = (float)h / 2.0f;
+    for (int64_t f = 0; f < b; f++) {
+        const float *map = input + f * c * h * w;
+        for (int64_t r = 0; r < regions; r++) {
+            const float *g = grid + (f * regions + r) * cells * 2;
+            for (int64_t p = 0; p < cells; p++) {
+                const float x = (g[2 * p] + 1.0f) * half_w - 0.5f;
+                const float y = (g[2 * p + 1] + 1.0f) * half_h - 0.5f;
+                const float x_west = floorf(x), y_north = floorf(y);
+                const float east_t = x - x_west, west_t = 1.0f - east_t;
+                const float south_t = y - y_north, north_t = 1.0f - south_t;
+                /* floor() of a coordinate far outside (or NaN) fits no index: none of its corners is inside */
+                const int near_x = x_west > -2.0f && x_west < (float)w, near_y = y_north > -2.0f && y_north < (float)h;
+                const int64_t x0 = near_x ? (int64_t)x_west : -2, y0 = near_y ? (int64_t)y_north : -2;
+                const int west = x0 >= 0 && x0 < w, east = x0 + 1 >= 0 && x0 + 1 < w;
+                const int north = y0 >= 0 && y0 < h, south = y0 + 1 >= 0 && y0 + 1 < h;
+                const int inside[4] = {north && west, north && east, south && west, south && east};
+                const int64_t corner[4] = {y0 * stride_y + x0 * stride_x, y0 * stride_y + (x0 + 1) * stride_x,
+                                           (y0 + 1) * stride_y + x0 * stride_x,
+                                           (y0 + 1) * stride_y + (x0 + 1) * stride_x};
+                const float weight[4] = {north_t * west_t, north_t * east_t, south_t * west_t, south_t * east_t};
+                for (int q = 0; q < 4; q++) {
+                    offsets[4 * p + q] = inside[q] ? corner[q] : 0;
+                    weights[4 * p + q] = inside[q] ? weight[q] : 0.0f;
+                }
+            }
+            /* Cell by cell, channels innermost: a cell's corners and weights are loaded once, and with channels-last
+             * memory (the caller's layout) the channel loop reads contiguous values and vectorises. */
+            float *region = out + (f * regions + r) * out_channels * cells;
+            for (int64_t p = 0; p < cells; p++) {
+                const float *nw = map + offsets[4 * p], *ne = map + offsets[4 * p + 1];
+                const float *sw = map + offsets[4 * p + 2], *se = map + offsets[4 * p + 3];
+                const float w_nw = weights[4 * p], w_ne = weights[4 * p + 1];
+                const float w_sw = weights[4 * p + 2], w_se = weights[4 * p + 3];
+                float *dst = region + p;
+                /* a corner outside reads the map's first value with weight 0: zero for finite features */
+                for (int64_t ch = 0; ch < c; ch++) {
+                    const int64_t at = ch * stride_c;
+                    dst[ch * cells] = nw[at] * w_nw + ne[at] * w_ne + sw[at] * w_sw + se[at] * w_se;
+                }
+            }
+        }
+    }
+    free(offsets);
+    free(weights);
     return E3G_OK;
 }

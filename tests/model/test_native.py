@@ -98,3 +98,43 @@ def test_network_input_refuses_arrays_of_the_wrong_shape() -> None:
         native.network_input(np.zeros((1, 8, 8, 4), np.float32), True, depth, np.ones(1), np.ones((1, 4)), 0.2, 3.0)
     with pytest.raises(ValueError, match="intrinsics"):
         native.network_input(np.zeros((1, 3, 8, 8), np.float32), False, depth, np.ones(1), np.ones(4), 0.2, 3.0)
+
+
+def test_region_features_match_grid_sample(monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from model import region_feature_propagation as rfp
+
+    config = E3GNetConfig().region
+    rng = np.random.default_rng(0)
+    for trial in range(10):
+        b, k, d = int(rng.integers(1, 4)), int(rng.integers(1, 80)), 64
+        h, w = int(rng.integers(10, 50)), int(rng.integers(10, 90))
+        features = torch.from_numpy(rng.standard_normal((b, d, h, w)).astype(np.float32))
+        if trial % 2:
+            features = features.contiguous(memory_format=torch.channels_last)  # the torch backend's layout
+        depth = torch.from_numpy(rng.uniform(0.3, 1.0, (b, 1, 4 * h, 4 * w)).astype(np.float32))
+        # Centres also beyond the image: corners outside the map contribute zero, as grid_sample's padding.
+        uv = torch.from_numpy(rng.uniform(-20, [4 * w + 20, 4 * h + 20], (b, k, 2)).astype(np.float32))
+        z = torch.from_numpy(rng.uniform(0.3, 1.0, (b, k)).astype(np.float32))
+        theta = torch.from_numpy(rng.uniform(0, np.pi, (b, k)).astype(np.float32))
+        fx = torch.full((b,), 230.0)
+        compiled = rfp.propagate_region_features(features, depth, uv, z, theta, fx, config)
+        with monkeypatch.context() as patch:
+            patch.setattr(native, "_library", lambda: None)
+            reference = rfp.propagate_region_features(features, depth, uv, z, theta, fx, config)
+        assert compiled.shape == reference.shape == (b * k, d + 2, config.grid_size, config.grid_size)
+        # The geometry channels are torch's own; the features agree to float rounding (torch's kernel may
+        # fuse multiply-adds).
+        assert torch.equal(compiled[:, d:], reference[:, d:])
+        torch.testing.assert_close(compiled, reference, rtol=1e-5, atol=5e-5)
+
+
+def test_region_features_refuse_arrays_of_the_wrong_shape() -> None:
+    features = np.zeros((1, 4, 6, 6), np.float32)
+    grid = np.zeros((1, 2, 9, 2), np.float32)
+    assert native.region_features(features, (36, 6, 1), grid, np.empty((2, 6, 9), np.float32))
+    with pytest.raises(ValueError, match="out"):
+        native.region_features(features, (36, 6, 1), grid, np.empty((2, 3, 9), np.float32))  # fewer channels
+    with pytest.raises(ValueError, match="grid"):
+        native.region_features(features, (36, 6, 1), grid[0], np.empty((2, 6, 9), np.float32))
