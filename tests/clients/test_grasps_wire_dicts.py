@@ -57,3 +57,24 @@ def test_wire_dicts_hold_each_grasps_own_values() -> None:
         assert item["object_id"] == 7 and item["frame_id"] == "camera" and "track_id" not in item
         assert all(type(item[k]) is float for k in ("score", "width", "height", "depth"))
     assert Grasps.from_dicts(dicts).scores.tolist() == grasps.scores.tolist()
+
+
+def test_indexing_selects_every_field_and_never_aliases() -> None:
+    rng = np.random.default_rng(0)
+    n = 12
+    g = Grasps(
+        rng.random(n), rng.random(n), rng.random((n, 3)), np.tile(np.eye(3), (n, 1, 1)),
+        heights=rng.random(n), depths=rng.random(n), object_ids=np.arange(n), frame_id="base",
+        track_ids=np.arange(n) + 100, ages=np.arange(n) + 1,
+    )  # fmt: skip
+    fields = ("scores", "widths", "heights", "depths", "translations", "rotations", "object_ids", "track_ids", "ages")
+    for index in (np.array([5, 1, 7]), g.scores > 0.5, slice(2, 9, 3), 4, [0, 11]):
+        picked = g[index]
+        rows = np.arange(n)[np.array([index]) if isinstance(index, int) else index]
+        assert picked.frame_id == "base" and len(picked) == len(rows)
+        for name in fields:
+            value = getattr(picked, name)
+            np.testing.assert_array_equal(value, getattr(g, name)[rows], err_msg=name)
+            assert value.dtype == getattr(g, name).dtype and not np.shares_memory(value, getattr(g, name)), name
+    empty = g[np.zeros(0, dtype=np.int64)]
+    assert len(empty) == 0 and empty.rotations.shape == (0, 3, 3) and empty.translations.shape == (0, 3)

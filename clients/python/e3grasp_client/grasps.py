@@ -214,8 +214,21 @@ class Grasps:
     def __getitem__(self, index: int | slice | np.ndarray | Sequence[int]) -> Grasps:
         """Select grasps by integer, slice, index array or boolean mask; always returns ``Grasps``."""
         idx: Any = np.array([index]) if isinstance(index, (int, np.integer)) else index
+        scores = self.scores[idx]
+        if scores.ndim == 1:
+            # The fields are already arrays of the right dtype and length: index each one, skip the
+            # constructor's conversions (the detector selects grasps several times per frame). A slice gives
+            # views, so copy them: the result never shares memory with this set, as with the constructor.
+            fresh = isinstance(idx, slice)
+            out = Grasps.__new__(Grasps)
+            out.scores = scores.copy() if fresh else scores
+            for name in ("widths", "heights", "depths", "translations", "rotations", "object_ids", "track_ids", "ages"):
+                value = getattr(self, name)[idx]
+                setattr(out, name, value.copy() if fresh else value)
+            out.frame_id = self.frame_id
+            return out
         return Grasps(
-            self.scores[idx],
+            scores,
             self.widths[idx],
             self.translations[idx],
             self.rotations[idx],
