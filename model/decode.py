@@ -12,6 +12,7 @@ Score = sqrt(σ(rotation logit) · location-heatmap probability): the geometric 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -23,11 +24,24 @@ from model.geometry import anchor_angles, angles_to_rotation
 
 
 def anchor_grid(config: E3GNetConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(A,) γ and β of every rotation anchor, flat index iγ · Nβ + iβ."""
-    gammas = anchor_angles(config.region.num_gamma)
-    betas = anchor_angles(config.region.num_beta)
-    g, b = np.meshgrid(gammas, betas, indexing="ij")
-    return g.reshape(-1), b.reshape(-1)
+    """(A,) γ and β of every rotation anchor, flat index iγ · Nβ + iβ (read-only arrays, computed once)."""
+    return _anchor_grid(config.region.num_gamma, config.region.num_beta)
+
+
+@functools.cache
+def _anchor_grid(num_gamma: int, num_beta: int) -> tuple[np.ndarray, np.ndarray]:
+    g, b = np.meshgrid(anchor_angles(num_gamma), anchor_angles(num_beta), indexing="ij")
+    gammas, betas = g.reshape(-1), b.reshape(-1)
+    gammas.setflags(write=False)  # shared by every call
+    betas.setflags(write=False)
+    return gammas, betas
+
+
+@functools.cache
+def _gamma_mask(num_gamma: int, num_beta: int, gamma_limit_deg: float) -> torch.Tensor:
+    """(A,) bool: the anchors whose |γ| is within the limit."""
+    gammas, _ = _anchor_grid(num_gamma, num_beta)
+    return torch.from_numpy(np.abs(gammas) <= math.radians(gamma_limit_deg) + 1e-9)
 
 
 def decode_grasps(
@@ -51,7 +65,7 @@ def decode_grasps(
     """
     rcfg = config.region
     gammas, betas = anchor_grid(config)
-    gamma_mask = torch.from_numpy(np.abs(gammas) <= math.radians(rcfg.gamma_limit_deg) + 1e-9)
+    gamma_mask = _gamma_mask(rcfg.num_gamma, rcfg.num_beta, rcfg.gamma_limit_deg)
     prob = torch.sigmoid(outputs["rotation"].float())
     prob = torch.where(gamma_mask.to(prob.device), prob, torch.zeros_like(prob))
     m = min(anchors_per_region or rcfg.anchors_per_region, prob.shape[-1])

@@ -75,6 +75,16 @@ def quaternion_to_matrix(quaternions: np.ndarray) -> np.ndarray:
     )
 
 
+def _column(values: Any, n: int, dtype: type) -> np.ndarray:
+    """(n,) own copy of ``values`` (one per grasp, or one for all); np.broadcast_to only where it must broadcast."""
+    array = np.asarray(values, dtype=dtype)
+    if array.ndim == 0:
+        return np.full(n, array, dtype=dtype)
+    if array.shape == (n,):
+        return array.copy()
+    return np.broadcast_to(array, (n,)).copy()
+
+
 class Grasps:
     """A set of N parallel-jaw grasps stored column-wise.
 
@@ -117,15 +127,15 @@ class Grasps:
     ) -> None:
         self.scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         n = self.scores.shape[0]
-        self.widths = np.broadcast_to(np.asarray(widths, dtype=np.float64), (n,)).copy()
-        self.heights = np.broadcast_to(np.asarray(heights, dtype=np.float64), (n,)).copy()
-        self.depths = np.broadcast_to(np.asarray(depths, dtype=np.float64), (n,)).copy()
+        self.widths = _column(widths, n, np.float64)
+        self.heights = _column(heights, n, np.float64)
+        self.depths = _column(depths, n, np.float64)
         self.translations = np.asarray(translations, dtype=np.float64).reshape(n, 3)
         self.rotations = np.asarray(rotations, dtype=np.float64).reshape(n, 3, 3)
-        self.object_ids = np.broadcast_to(np.asarray(object_ids, dtype=np.int64), (n,)).copy()
+        self.object_ids = _column(object_ids, n, np.int64)
         self.frame_id = str(frame_id)
-        self.track_ids = np.broadcast_to(np.asarray(track_ids, dtype=np.int64), (n,)).copy()
-        self.ages = np.broadcast_to(np.asarray(ages, dtype=np.int64), (n,)).copy()
+        self.track_ids = _column(track_ids, n, np.int64)
+        self.ages = _column(ages, n, np.int64)
 
     # ----------------------------------------------------------------- constructors
     @classmethod
