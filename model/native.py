@@ -27,6 +27,7 @@ import numpy as np
 __all__ = [
     "area_downsample",
     "available",
+    "cell_min_depth",
     "depth_cloud",
     "farthest_points",
     "grasp_collision_counts",
@@ -104,6 +105,8 @@ def _library() -> ctypes.CDLL | None:
         _PTR, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, channels last, depth, median, intrinsics (float32)
         _I64, _I64, _I64, ctypes.c_float, ctypes.c_float, _PTR,  # b, h, w, scale, clip, out (float32)
     ]  # fmt: skip
+    lib.e3g_cell_min_depth.restype = ctypes.c_int
+    lib.e3g_cell_min_depth.argtypes = [_PTR, *[_I64] * 6, _PTR]  # depth (float32), b, h, w, stride, cells, out
     lib.e3g_region_features.restype = ctypes.c_int
     lib.e3g_region_features.argtypes = [
         _PTR, *[_I64] * 4, *[_I64] * 3,  # input (float32), b, c, h, w, element strides of c, y, x
@@ -357,3 +360,23 @@ def region_features(features: np.ndarray, strides: tuple[int, int, int], grid: n
     )
     _check(status, "e3g_region_features")
     return True
+
+
+def cell_min_depth(depth: np.ndarray, stride: int, cells: tuple[int, int]) -> np.ndarray | None:
+    """(B, cells_y, cells_x) nearest valid (> 0, finite) depth per stride×stride cell, 0 where none; or None.
+
+    None without the kernels.
+
+    Args:
+        depth: (B, H, W) float32 metres.
+        stride: the cell side in pixels.
+        cells: (cells_y, cells_x), the cells from the image's top-left corner (those past its edge stay 0).
+    """
+    lib = _library()
+    if lib is None or depth.ndim != 3 or depth.dtype != np.float32 or stride < 1:
+        return None
+    image = np.ascontiguousarray(depth)
+    b, h, w = image.shape
+    out = np.empty((b, *cells), dtype=np.float32)
+    _check(lib.e3g_cell_min_depth(_address(image), b, h, w, stride, *cells, _address(out)), "e3g_cell_min_depth")
+    return out

@@ -75,11 +75,7 @@ def propose_region_centers(
     cell_u = (
         ((torch.arange(ww, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-1] - 1)
     )
-    # Use the nearest valid depth inside the cell: min-pool over invalid-as-inf.
-    d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, math.inf))
-    cell_depth = -F.max_pool2d(-d, kernel_size=stride, stride=stride, ceil_mode=True)[..., :hh, :ww]
-    cell_depth = torch.where(torch.isfinite(cell_depth), cell_depth, torch.zeros_like(cell_depth))
-    surface = cell_depth[:, 0]
+    surface = _cell_depth(depth_m, stride, hh, ww)
     score = heat[:, 0]
     cand = peaks[:, 0] & (score > cfg.region.candidate_threshold) & (surface > 0)
     # Always keep at least the best few valid cells so a low-confidence frame still yields grasps.
@@ -114,6 +110,22 @@ def propose_region_centers(
     out = {name: torch.cat([value] * n, dim=1) if n > 1 else value for name, value in fields.items()}
     out["theta"] = theta.flatten(1)
     return out
+
+
+def _cell_depth(depth_m: torch.Tensor, stride: int, hh: int, ww: int) -> torch.Tensor:
+    """(B, hh, ww) nearest valid depth inside each heatmap cell (a min-pool over invalid-as-inf), 0 where none.
+
+    On the CPU without autograd the compiled loop computes it (the same values: a minimum, 0.33 -> 0.03 ms at
+    320×180), else torch.
+    """
+    plain = depth_m.device.type == "cpu" and depth_m.dtype == torch.float32 and not depth_m.requires_grad
+    if plain and not torch.jit.is_tracing():
+        cells = native.cell_min_depth(depth_m[:, 0].numpy(), stride, (hh, ww))
+        if cells is not None:
+            return torch.from_numpy(cells)
+    d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, math.inf))
+    cell_depth = -F.max_pool2d(-d, kernel_size=stride, stride=stride, ceil_mode=True)[..., :hh, :ww]
+    return torch.where(torch.isfinite(cell_depth), cell_depth, torch.zeros_like(cell_depth))[:, 0]
 
 
 def farthest_point_sample(

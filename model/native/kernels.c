@@ -8,6 +8,7 @@
  *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
  *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
  *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
+ *   e3g_cell_min_depth    <->  model.region_feature_propagation._cell_depth (nearest valid depth per cell)
  *   e3g_region_features   <->  torch.nn.functional.grid_sample (bilinear, zero padding, align_corners off)
  *
  * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
@@ -595,5 +596,33 @@ E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_
     }
     free(offsets);
     free(weights);
+    return E3G_OK;
+}
+
+/*
+ * The nearest valid depth of every stride x stride cell (model.region_feature_propagation._cell_depth): the
+ * minimum of the pixels > 0 in rows [i * stride, (i + 1) * stride) and columns [j * stride, (j + 1) * stride),
+ * clipped to the image, 0 where the cell has none (no arithmetic, so the same values as torch's min-pool).
+ * depth: (b, h, w); out: (b, cells_y, cells_x).
+ */
+E3G_API int e3g_cell_min_depth(const float *depth, int64_t b, int64_t h, int64_t w, int64_t stride, int64_t cells_y,
+                               int64_t cells_x, float *out) {
+    if (b < 0 || h < 0 || w < 0 || stride < 1 || cells_y < 0 || cells_x < 0) return E3G_BAD_ARGUMENT;
+    for (int64_t f = 0; f < b; f++) {
+        const float *image = depth + f * h * w;
+        float *cells = out + f * cells_y * cells_x;
+        for (int64_t i = 0; i < cells_y * cells_x; i++) cells[i] = 3.402823466e+38f;
+        for (int64_t v = 0; v < h && v / stride < cells_y; v++) {
+            float *row = cells + (v / stride) * cells_x;
+            const float *pixels = image + v * w;
+            for (int64_t u = 0; u < w && u / stride < cells_x; u++) {
+                const float z = pixels[u];
+                if (z > 0.0f && z < row[u / stride]) row[u / stride] = z;
+            }
+        }
+        /* FLT_MAX marks a cell without valid pixels (an infinite depth is not valid either: torch drops it) */
+        for (int64_t i = 0; i < cells_y * cells_x; i++)
+            if (!(cells[i] < 3.402823466e+38f)) cells[i] = 0.0f;
+    }
     return E3G_OK;
 }

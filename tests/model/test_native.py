@@ -138,3 +138,29 @@ def test_region_features_refuse_arrays_of_the_wrong_shape() -> None:
         native.region_features(features, (36, 6, 1), grid, np.empty((2, 3, 9), np.float32))  # fewer channels
     with pytest.raises(ValueError, match="grid"):
         native.region_features(features, (36, 6, 1), grid[0], np.empty((2, 6, 9), np.float32))
+
+
+def test_cell_min_depth_equals_torch_min_pool(monkeypatch: pytest.MonkeyPatch) -> None:
+    import torch
+
+    from model import region_feature_propagation as rfp
+
+    rng = np.random.default_rng(0)
+    for trial in range(20):
+        b, h, w, stride = (
+            int(rng.integers(1, 3)),
+            int(rng.integers(8, 200)),
+            int(rng.integers(8, 330)),
+            (4, 8)[trial % 2],
+        )
+        depth = rng.uniform(0.2, 1.5, (b, 1, h, w)).astype(np.float32)
+        depth[rng.random(depth.shape) < (0.1, 0.5, 0.97)[trial % 3]] = 0.0  # holes, up to cells without any pixel
+        depth[rng.random(depth.shape) < 0.01] = np.inf
+        tensor = torch.from_numpy(depth)
+        hh, ww = -(-h // stride), -(-w // stride)
+        compiled = rfp._cell_depth(tensor, stride, hh, ww)
+        with monkeypatch.context() as patch:
+            patch.setattr(native, "_library", lambda: None)
+            reference = rfp._cell_depth(tensor, stride, hh, ww)
+        assert compiled.shape == reference.shape == (b, hh, ww)
+        assert torch.equal(compiled, reference), trial
