@@ -138,8 +138,13 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
             rgb_n = cv2.resize(rgb, (config.width, config.height), interpolation=interp)
         # Nearest keeps invalid zeros from being averaged into fake surfaces; resizing the raw depth
         # first makes every later pass run on network-size arrays.
-        raw = depth if depth.dtype != np.uint32 else depth.astype(np.float64)
-        depth_n = cv2.resize(raw, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
+        if exact and factor > 1:
+            # OpenCV's INTER_NEAREST takes source pixel floor(i · factor) for an integer downscale: a strided
+            # view (0.13 -> 0.01 ms at 1280x720 -> 320x180; the test compares them).
+            depth_n = depth[::factor, ::factor]
+        else:
+            raw = depth if depth.dtype != np.uint32 else depth.astype(np.float64)
+            depth_n = cv2.resize(raw, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
     else:
         rgb_n, depth_n = rgb, depth
     depth_m = depth_n.astype(np.float32) * np.float32(depth_scale)

@@ -1,11 +1,16 @@
-"""Pre-processing: the depth channel's per-frame median equals torch.median of the valid depths."""
+"""Pre-processing: the depth channel's per-frame median equals torch.median of the valid depths; an integer
+downscale keeps OpenCV's nearest depth pixels."""
 
 from __future__ import annotations
 
+import cv2
+import numpy as np
 import pytest
 import torch
 
-from model.preprocess import valid_depth_median
+from model.config import E3GNetConfig
+from model.preprocess import prepare_frame, valid_depth_median
+from model.types import FrameRequest
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -21,3 +26,20 @@ def test_valid_depth_median_equals_torch_median(seed: int) -> None:
     assert torch.equal(got, expected)
     with torch.inference_mode():
         assert torch.equal(valid_depth_median(depth.clone()), expected)
+
+
+@pytest.mark.parametrize("factor", [2, 3, 4, 8])
+@pytest.mark.parametrize("dtype", [np.uint16, np.uint32, np.float32])
+def test_integer_downscale_keeps_opencv_nearest_depth(factor: int, dtype: type) -> None:
+    # prepare_frame takes every factor-th pixel for an integer downscale; OpenCV's INTER_NEAREST picks the same.
+    rng = np.random.default_rng(factor)
+    config = E3GNetConfig().with_input_size(80, 48).input
+    h, w = 48 * factor, 80 * factor
+    depth = rng.integers(0, 2500, (h, w)).astype(dtype)
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    k = {"fx": 0.9 * w, "fy": 0.9 * w, "cx": w / 2, "cy": h / 2}
+    prepared = prepare_frame(FrameRequest(rgb, depth, k, 0.001), config)
+    raw = depth if dtype != np.uint32 else depth.astype(np.float64)
+    nearest = cv2.resize(raw, (80, 48), interpolation=cv2.INTER_NEAREST).astype(np.float32) * np.float32(0.001)
+    nearest[(nearest < config.min_depth) | (nearest > config.max_depth)] = 0.0
+    np.testing.assert_array_equal(prepared.depth_m, nearest)
