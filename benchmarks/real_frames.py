@@ -317,9 +317,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--precision",
-        choices=("fp32", "bf16", "int8"),
+        choices=("fp32", "bf16", "int8", "auto"),
         default="fp32",
-        help="the model's dense-pass precision (model/precision.py)",
+        help="the model's dense-pass precision (model/precision.py); auto: the service's default on this host "
+        "(bf16 with native bf16, else fp32 in onnxruntime)",
     )
     p.add_argument("--no-baseline", action="store_true", help="skip the analytic baseline")
     p.add_argument("--per-frame", action="store_true", help="keep every grasp's verdict in the frame records")

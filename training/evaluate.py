@@ -296,9 +296,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--weights", help="safetensors weights (default: the shipped weights)")
     parser.add_argument(
         "--precision",
-        choices=("fp32", "bf16", "int8"),
+        choices=("fp32", "bf16", "int8", "auto"),
         default="fp32",
-        help="the model's dense-pass precision (model/precision.py)",
+        help="the model's dense-pass precision (model/precision.py); auto: the service's default on this host "
+        "(bf16 with native bf16, else fp32 in onnxruntime)",
     )
     parser.add_argument("--max-scenes", type=int, help="evaluate only the first N scenes of the split")
     parser.add_argument("--views", type=int, help="views per scene, evenly spread (default: all)")
