@@ -20,6 +20,8 @@ $(STAMP): $(LOCK) pyproject.toml clients/python/pyproject.toml model/native/kern
 	$(BIN)/pip install -q --no-deps --no-build-isolation -e clients/python -e .
 	$(BIN)/pip check  # fails when pyproject.toml asks for something the lock lacks: run `make lock`
 	-sh scripts/install_browser.sh  # headless Chromium for the demo-page test; idempotent
+	# where `auto` runs onnxruntime (no native bf16), export its graphs of the bundled weights once, now
+	$(BIN)/python -m model.precision
 	touch $(STAMP)
 
 setup: $(STAMP)

@@ -21,6 +21,7 @@ import json
 import platform
 import resource
 import statistics
+import tempfile
 import time
 from typing import Any
 
@@ -164,24 +165,36 @@ def peak_rss_mb() -> float:
 
 
 def cold_start(args: argparse.Namespace, timeout_s: float = 120.0) -> dict[str, Any]:
-    """Seconds from starting ``e3grasp serve`` to ``/readyz`` answering 200, and the server's peak RSS."""
+    """Seconds from starting ``e3grasp serve`` to ``/readyz`` answering 200, and the server's peak RSS.
+
+    Two starts on a fresh cache folder (``E3GRASP_CACHE_DIR``): the first exports whatever the precision
+    runs from a cache (``auto``'s onnxruntime graphs), the second finds it there, as every later start does.
+    """
     from benchmarks.bench_service import LoopbackProcess
 
     argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1", "--num-threads", str(args.threads)]
     argv += ["--log-level", "warning", "--precision", getattr(args, "precision", "auto")]
     argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
     argv += ["--input-size", args.size]
-    t0 = time.perf_counter()
-    server = LoopbackProcess(argv)
-    try:
-        server.wait_ready(timeout_s)
-        ready_s = time.perf_counter() - t0
-        status = open(f"/proc/{server.proc.pid}/status").read() if platform.system() == "Linux" else ""
-        hwm = [line for line in status.splitlines() if line.startswith("VmHWM:")]
-        rss = round(int(hwm[0].split()[1]) / 1024, 1) if hwm else None
-    finally:
-        server.stop()
-    return {"serve_to_ready_s": round(ready_s, 2), "server_peak_rss_mb": rss}
+    starts = []
+    with tempfile.TemporaryDirectory(prefix="e3grasp-cold-") as cache:
+        for _ in range(2):
+            t0 = time.perf_counter()
+            server = LoopbackProcess(argv, env={"E3GRASP_CACHE_DIR": cache})
+            try:
+                server.wait_ready(timeout_s)
+                ready_s = time.perf_counter() - t0
+                status = open(f"/proc/{server.proc.pid}/status").read() if platform.system() == "Linux" else ""
+                hwm = [line for line in status.splitlines() if line.startswith("VmHWM:")]
+                rss = round(int(hwm[0].split()[1]) / 1024, 1) if hwm else None
+            finally:
+                server.stop()
+            starts.append((round(ready_s, 2), rss))
+    return {
+        "serve_to_ready_s": starts[1][0],
+        "first_start_empty_cache_s": starts[0][0],
+        "server_peak_rss_mb": starts[1][1],
+    }
 
 
 def average_precision(args: argparse.Namespace, detector: GraspDetector) -> dict[str, Any]:

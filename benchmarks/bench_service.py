@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import socket
 import subprocess
@@ -70,12 +71,13 @@ def _stats(values: list[float]) -> dict[str, float]:
 class LoopbackProcess:
     """A server module (``python -m <argv...> --http-port P --grpc-port Q``) on free loopback ports."""
 
-    def __init__(self, argv: list[str]) -> None:
+    def __init__(self, argv: list[str], env: dict[str, str] | None = None) -> None:
         self.http_port, self.grpc_port = _free_port(), _free_port()
         self.name = argv[0]
         cmd = [sys.executable, "-m", *argv, "--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port)]
         self.log = tempfile.TemporaryFile(mode="w+")
-        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT)
+        environment = {**os.environ, **env} if env else None
+        self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self.log, stderr=subprocess.STDOUT, env=environment)
         self.url = f"http://127.0.0.1:{self.http_port}"
         self.target = f"127.0.0.1:{self.grpc_port}"
 

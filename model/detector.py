@@ -64,7 +64,9 @@ class GraspDetector:
     afterwards calls ``model.freeze_dense()`` again.
     """
 
-    def __init__(self, model: E3GNet, model_id: str, card: dict[str, Any], device: str = "cpu") -> None:
+    def __init__(
+        self, model: E3GNet, model_id: str, card: dict[str, Any], device: str = "cpu", freeze: bool = True
+    ) -> None:
         self.model = model.eval()
         if not self.model.is_reparameterized:
             self.model.reparameterize()
@@ -76,8 +78,9 @@ class GraspDetector:
         torch.set_flush_denormal(True)
         # channels_last lets oneDNN pick its fast NHWC kernels: ~1.7x on the dense pass on a 2-core CPU.
         self.model.to(self.device, memory_format=torch.channels_last)
-        if self.device.type == "cpu":
+        if self.device.type == "cpu" and freeze:
             # fp32 CPU inference runs the dense pass as a frozen graph: ~15 % faster (model/frozen_dense.py).
+            # freeze=False skips the 0.4 s trace where another dense pass will replace it (bf16, onnxruntime).
             self.model.freeze_dense()
         self.gripper = GripperGeometry(height=self.config.gripper.finger_height)
         self._lock = threading.Lock()
@@ -85,9 +88,15 @@ class GraspDetector:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_weights(
-        cls, path: str | Path | None = None, device: str = "cpu", input_size: tuple[int, int] | None = None
+        cls,
+        path: str | Path | None = None,
+        device: str = "cpu",
+        input_size: tuple[int, int] | None = None,
+        freeze: bool = True,
     ) -> GraspDetector:
         """Load a weights file (default: the bundled ``model/weights/e3gnet-s0.safetensors``).
+
+        ``freeze``: trace the fp32 dense pass into a frozen graph on the CPU (see the class docstring).
 
         Raises:
             WeightsError: missing, corrupt or mismatched file (the message names it).
@@ -96,11 +105,16 @@ class GraspDetector:
         _check_device(device)
         model, card = load_weights(weights, device="cpu", input_size=input_size)
         variant = model.config.encoder.variant
-        return cls(model, f"e3gnet-{variant}@{card['sha256'][:12]}", card, device)
+        return cls(model, f"e3gnet-{variant}@{card['sha256'][:12]}", card, device, freeze)
 
     @classmethod
     def random_init(
-        cls, variant: str = "s0", seed: int = 0, device: str = "cpu", input_size: tuple[int, int] = (640, 360)
+        cls,
+        variant: str = "s0",
+        seed: int = 0,
+        device: str = "cpu",
+        input_size: tuple[int, int] = (640, 360),
+        freeze: bool = True,
     ) -> GraspDetector:
         """An untrained model with seeded weights and calibrated BN statistics (grasps are meaningless)."""
         _check_device(device)
@@ -109,7 +123,7 @@ class GraspDetector:
         model = E3GNet(config)
         _calibrate_batchnorm(model, seed)
         card = {"architecture": "E3GNet", "config": config.to_dict(), "weights": "random-init", "seed": seed}
-        return cls(model.reparameterize(), f"random-init-{variant}-seed{seed}", card, device)
+        return cls(model.reparameterize(), f"random-init-{variant}-seed{seed}", card, device, freeze)
 
     # ------------------------------------------------------------------ introspection
     def info(self) -> dict[str, Any]:

@@ -66,17 +66,6 @@ def _session(path: Path, threads: int) -> Any:
         raise OnnxBackendError(f"cannot load ONNX graph {path}: {err}") from err
 
 
-def recorded_model_id(path: Path) -> str | None:
-    """The ``e3grasp.model_id`` an exported graph records (None if the file does not say or does not parse)."""
-    import onnx
-
-    try:
-        proto = onnx.load(str(path), load_external_data=False)
-    except Exception:  # a truncated or foreign file: the caller exports again
-        return None
-    return next((p.value for p in proto.metadata_props if p.key == "e3grasp.model_id"), None)
-
-
 def _check_metadata(session: Any, path: Path, net: E3GNet) -> None:
     """Refuse a graph whose recorded architecture config differs from the torch model's."""
     props = session.get_modelmeta().custom_metadata_map
@@ -135,6 +124,13 @@ class OnnxE3GNet(nn.Module):
             _check_metadata(session, Path(regional_path), net)
             head = _OrtRotationHeatmapHead(session)
         self.regional_head = head  # assigned once: nn.Module refuses to replace a child module by a callable
+
+    def recorded_model_ids(self) -> set[str | None]:
+        """The ``e3grasp.model_id`` each loaded graph records (its export's detector model id)."""
+        sessions = [self.dense_session]
+        if isinstance(self.regional_head, _OrtRotationHeatmapHead):
+            sessions.append(self.regional_head.session)
+        return {session.get_modelmeta().custom_metadata_map.get("e3grasp.model_id") for session in sessions}
 
     # E3GNet's composition, reused as is: it only touches the attributes defined on this class.
     forward = E3GNet.forward
@@ -202,11 +198,17 @@ def use_onnx_backend(
     folder = Path(onnx_dir) if onnx_dir is not None else Path(tempfile.mkdtemp(prefix="e3grasp-onnx-"))
     dense, regional = folder / DENSE_FILE, folder / REGIONAL_FILE
     wanted = [dense, regional] if regional_head else [dense]
-    # The model id carries the weights' hash: graphs of other weights with the same config are stale.
-    if not all(path.is_file() and recorded_model_id(path) == detector.model_id for path in wanted):
-        _export_into(detector, folder, regional_head)
     net = detector.model
-    detector.model = OnnxE3GNet(net, dense, regional if regional_head else None, threads=threads)
+    model = None
+    if all(path.is_file() for path in wanted):
+        model = OnnxE3GNet(net, dense, regional if regional_head else None, threads=threads)
+        # The model id carries the weights' hash: graphs of other weights with the same config are stale.
+        if model.recorded_model_ids() != {detector.model_id}:
+            model = None
+    if model is None:
+        _export_into(detector, folder, regional_head)
+        model = OnnxE3GNet(net, dense, regional if regional_head else None, threads=threads)
+    detector.model = model
     # The torch ops left between the graphs (centre proposal, region sampling, decoding) are small, and torch's
     # idle OpenMP workers spin on the cores onnxruntime's workers need: one torch thread took the 320x180 total
     # from 23.0 to 19.6 ms on a 2-core CPU. Process-wide, as torch's setting is.

@@ -62,6 +62,7 @@ __all__ = [
     "calibration_frames",
     "default_cache_dir",
     "resolve_precision",
+    "runs_torch_fp32",
 ]
 
 PRECISIONS = ("auto", "fp32", "bf16", "int8")
@@ -119,6 +120,18 @@ def auto_runtime(device: str = "cpu", backend: str = "torch") -> str:
     if device != "cpu" or bf16_supported() or not onnxruntime_available():
         return "torch"
     return "onnx"
+
+
+def runs_torch_fp32(precision: str, device: str = "cpu", backend: str = "torch") -> bool:
+    """Whether ``precision`` leaves the detector on torch's fp32 dense pass (so freezing it at build pays).
+
+    bf16 traces its own graph after converting the weights; int8 and ``auto``'s onnxruntime path replace it.
+    """
+    if backend != "torch":
+        return False
+    if precision == "auto":
+        return resolve_precision(precision, device, backend) == "fp32" and auto_runtime(device, backend) == "torch"
+    return precision == "fp32"
 
 
 def default_cache_dir() -> Path:
@@ -363,3 +376,22 @@ def apply_precision(
     detector.model_id = f"{detector.model_id}+{precision}"
     detector.card = {**detector.card, "precision": precision}
     return detector
+
+
+def prepare_cache(weights: str | Path | None = None, input_size: tuple[int, int] | None = None) -> str:
+    """Build the detector ``serve`` builds by default and apply ``auto``, exporting its graphs if they are new.
+
+    ``make setup`` runs it (``python -m model.precision``), so the first ``e3grasp serve`` on a CPU where
+    ``auto`` runs onnxruntime finds its graphs in the cache instead of exporting them (about 7 s). Returns the
+    model id ``auto`` runs.
+    """
+    from model.detector import GraspDetector
+
+    detector = GraspDetector.from_weights(weights, input_size=input_size, freeze=runs_torch_fp32("auto"))
+    return apply_precision(detector, "auto").model_id
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.stdout.write(prepare_cache() + "\n")

@@ -73,17 +73,19 @@ def load_detector(settings: ServiceSettings) -> Any:
     import torch
 
     from model.detector import GraspDetector
+    from model.precision import runs_torch_fp32
     from model.weights import WeightsError
 
     torch.set_num_threads(settings.num_threads)
+    # The fp32 dense graph is traced only where it will run (load_backend may replace the dense pass).
+    freeze = runs_torch_fp32(settings.precision, settings.device, settings.backend)
     try:
         if settings.random_init:
-            return GraspDetector.random_init(
-                settings.variant, settings.seed, settings.device, input_size=settings.input_size or (640, 360)
-            )
+            size = settings.input_size or (640, 360)
+            return GraspDetector.random_init(settings.variant, settings.seed, settings.device, size, freeze)
         if settings.weights is not None and not Path(settings.weights).is_file():
             raise WeightsLoadError(f"weights file {settings.weights!r} does not exist or is not a file")
-        return GraspDetector.from_weights(settings.weights, device=settings.device, input_size=settings.input_size)
+        return GraspDetector.from_weights(settings.weights, settings.device, settings.input_size, freeze)
     except (WeightsError, OSError, ValueError, KeyError) as err:
         raise WeightsLoadError(str(err)) from err
 

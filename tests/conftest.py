@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -16,6 +19,10 @@ REPO = Path(__file__).resolve().parents[1]
 # precision "auto" is bf16 on CPUs with native bf16 and would make results depend on the CI host.
 # tests/model/test_precision.py tests "auto" itself; the image test runs the container's own default.
 os.environ.setdefault("E3GRASP_PRECISION", "fp32")
+# What a test exports into the cache (auto's onnxruntime graphs) stays out of the user's ~/.cache.
+if "E3GRASP_CACHE_DIR" not in os.environ:
+    os.environ["E3GRASP_CACHE_DIR"] = tempfile.mkdtemp(prefix="e3grasp-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["E3GRASP_CACHE_DIR"], True)
 REAL_DATA = REPO.parent / "shared" / "data" / "real"
 
 

@@ -12,7 +12,6 @@ import torch
 from benchmarks.frames import tabletop_frame
 from model.cli_detect import build_parser
 from model.detector import GraspDetector
-from model.onnx_backend import recorded_model_id
 from model.precision import (
     INT8_FILE,
     PRECISIONS,
@@ -193,7 +192,8 @@ def test_auto_without_bf16_exports_once_per_model_and_matches_torch(monkeypatch:
     assert apply_precision(_detector(), "auto").model_id == detector.model_id and graph.stat().st_mtime_ns == stamp
     other = GraspDetector.random_init("tiny", seed=1, input_size=SIZE)  # other weights, the same config
     assert apply_precision(other, "auto", cache_dir=folder).model_id == "random-init-tiny-seed1+onnx"
-    assert graph.stat().st_mtime_ns != stamp and recorded_model_id(graph) == "random-init-tiny-seed1"
+    recorded = {p.key: p.value for p in onnx.load(str(graph)).metadata_props}["e3grasp.model_id"]
+    assert graph.stat().st_mtime_ns != stamp and recorded == "random-init-tiny-seed1"
 
 
 def test_auto_falls_back_to_torch_where_the_cache_cannot_be_written(monkeypatch: pytest.MonkeyPatch,
@@ -205,3 +205,22 @@ def test_auto_falls_back_to_torch_where_the_cache_cannot_be_written(monkeypatch:
     blocker.write_text("")
     detector = apply_precision(_detector(), "auto", cache_dir=blocker / "graphs")
     assert not detector.model_id.endswith("+onnx") and type(detector.model).__name__ == "E3GNet"
+
+
+def test_the_service_traces_the_fp32_graph_only_where_it_runs(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import model.precision as precision
+    from service.__main__ import load_backend, load_detector
+    from service.config import parse_settings
+
+    monkeypatch.setattr(precision, "bf16_supported", lambda: False)
+    monkeypatch.setenv("E3GRASP_CACHE_DIR", str(tmp_path))
+    assert precision.runs_torch_fp32("fp32") and not precision.runs_torch_fp32("bf16")
+    assert not precision.runs_torch_fp32("int8") and not precision.runs_torch_fp32("fp32", backend="onnx")
+    assert not precision.runs_torch_fp32("auto")  # onnxruntime runs it here
+    size = ["--random-init", "--variant", "tiny", "--input-size", f"{SIZE[0]}x{SIZE[1]}"]
+    fp32 = load_detector(parse_settings([*size, "--precision", "fp32"]))
+    assert fp32.model._dense_graph is not None
+    auto = load_detector(parse_settings([*size, "--precision", "auto"]))
+    assert auto.model._dense_graph is None  # not traced: onnxruntime replaces the dense pass
+    served = load_backend(auto, parse_settings([*size, "--precision", "auto"]))
+    assert served.model_id.endswith("+onnx")
