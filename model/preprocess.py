@@ -127,6 +127,7 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     rgb, depth, intrinsics, depth_scale = checked.rgb, checked.depth, checked.intrinsics, checked.depth_scale
     h, w = depth.shape
     sx, sy = config.width / w, config.height / h
+    step: int | None = 1  # depth_n is depth[::step, ::step] (None: resampled by OpenCV)
     if (w, h) != (config.width, config.height):
         interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
         factor = w // config.width
@@ -141,10 +142,11 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
         if exact and factor > 1:
             # OpenCV's INTER_NEAREST takes source pixel floor(i · factor) for an integer downscale: a strided
             # view (0.13 -> 0.01 ms at 1280x720 -> 320x180; the test compares them).
-            depth_n = depth[::factor, ::factor]
+            depth_n, step = depth[::factor, ::factor], factor
         else:
             raw = depth if depth.dtype != np.uint32 else depth.astype(np.float64)
             depth_n = cv2.resize(raw, (config.width, config.height), interpolation=cv2.INTER_NEAREST)
+            step = None
     else:
         rgb_n, depth_n = rgb, depth
     depth_m = depth_n.astype(np.float32) * np.float32(depth_scale)
@@ -170,8 +172,11 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     # Collision cloud from the caller's depth: ~320 px wide whatever the network size (3 mm spacing at
     # 0.5 m for a D435), so thin parts are not missed when the network runs at low resolution.
     stride = max(1, w // 320)
-    cloud = depth[::stride, ::stride].astype(np.float32) * np.float32(depth_scale)
-    cloud[~np.isfinite(cloud) | (cloud < config.min_depth) | (cloud > config.max_depth)] = 0.0
+    if step == stride:  # the same pixels, scaled and range-checked alike: the same array (a 320x180 network)
+        cloud = depth_m
+    else:
+        cloud = depth[::stride, ::stride].astype(np.float32) * np.float32(depth_scale)
+        cloud[~np.isfinite(cloud) | (cloud < config.min_depth) | (cloud > config.max_depth)] = 0.0
     cloud_k = CameraIntrinsics(
         intrinsics.fx / stride, intrinsics.fy / stride, intrinsics.cx / stride, intrinsics.cy / stride
     )

@@ -43,3 +43,18 @@ def test_integer_downscale_keeps_opencv_nearest_depth(factor: int, dtype: type) 
     nearest = cv2.resize(raw, (80, 48), interpolation=cv2.INTER_NEAREST).astype(np.float32) * np.float32(0.001)
     nearest[(nearest < config.min_depth) | (nearest > config.max_depth)] = 0.0
     np.testing.assert_array_equal(prepared.depth_m, nearest)
+
+
+@pytest.mark.parametrize("network", [(320, 180), (640, 360)])
+def test_collision_cloud_is_the_callers_depth_every_stride_pixels(network: tuple[int, int]) -> None:
+    # At 320x180 the network depth and the cloud are the same pixels and share one array; otherwise their own.
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(0, 3, (720, 1280)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    rgb = rng.integers(0, 256, (720, 1280, 3), dtype=np.uint8)
+    config = E3GNetConfig().with_input_size(*network).input
+    prepared = prepare_frame(FrameRequest(rgb, depth, {"fx": 900, "fy": 900, "cx": 640, "cy": 360}, 1.0), config)
+    expected = depth[::4, ::4].copy()
+    expected[~np.isfinite(expected) | (expected < config.min_depth) | (expected > config.max_depth)] = 0.0
+    np.testing.assert_array_equal(prepared.cloud_depth_m, expected)
+    assert prepared.cloud_intrinsics.fx == 225.0 and prepared.cloud_intrinsics.cx == 160.0
