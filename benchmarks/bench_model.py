@@ -228,7 +228,7 @@ def sweep(args: argparse.Namespace) -> dict[str, Any]:
         detector = build_detector(ns, regions=changes.get("regions"))
         result = run(ns, detector)
         keep = ("total_ms_p50", "total_ms_p90", "dense_network_ms_p50", "network_ms_p50", "postprocess_ms_p50")
-        row = {k: result[k] for k in keep} | {"frames_per_s": result["frames_per_s"]}
+        row = {k: result[k] for k in keep} | {"frames_per_s": result["frames_per_s"], "model_id": detector.model_id}
         if changes.get("ap") and args.ap_data:
             row["ap"] = average_precision(ns, detector)
         return row

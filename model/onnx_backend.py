@@ -66,16 +66,33 @@ def _session(path: Path, threads: int) -> Any:
         raise OnnxBackendError(f"cannot load ONNX graph {path}: {err}") from err
 
 
+# The config fields a graph is built from; the others (the region proposal's and decoding's settings, such as
+# the number of regions at inference, the depth normalisation, the gripper) act outside the graphs.
+_GRAPH_FIELDS = {
+    "encoder": None,
+    "head": None,
+    "input": ("width", "height"),
+    "region": ("grid_size", "num_gamma", "num_beta", "hidden"),
+}
+
+
+def _graph_config(config: dict[str, Any]) -> dict[str, Any]:
+    return {
+        section: config.get(section) if fields is None else {f: (config.get(section) or {}).get(f) for f in fields}
+        for section, fields in _GRAPH_FIELDS.items()
+    }
+
+
 def _check_metadata(session: Any, path: Path, net: E3GNet) -> None:
-    """Refuse a graph whose recorded architecture config differs from the torch model's."""
+    """Refuse a graph whose recorded architecture differs from the torch model's (the fields it is built from)."""
     props = session.get_modelmeta().custom_metadata_map
     recorded = props.get("e3grasp.config")
     if recorded is None:
         raise OnnxBackendError(f"{path} has no e3grasp.config metadata: export it with model/onnx_export.py")
-    expected = net.config.to_dict()
-    got = json.loads(recorded)
+    expected = _graph_config(net.config.to_dict())
+    got = _graph_config(json.loads(recorded))
     if got != expected:
-        diff = sorted(k for k in set(got) | set(expected) if got.get(k) != expected.get(k))
+        diff = sorted(k for k in expected if got.get(k) != expected.get(k))
         raise OnnxBackendError(f"{path} was exported for another config (differs in: {', '.join(diff)})")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -91,6 +92,17 @@ def test_backend_refuses_graphs_of_another_config(exported: Path) -> None:
     other = GraspDetector.random_init("tiny", input_size=(192, 96))
     with pytest.raises(OnnxBackendError, match="another config.*input"):
         use_onnx_backend(other, exported)
+
+
+def test_backend_takes_graphs_whatever_the_inference_only_settings(exported: Path) -> None:
+    # The number of regions at inference and the proposal threshold act outside the graphs.
+    det = tiny_detector()
+    region = dataclasses.replace(det.config.region, inference_regions=32, candidate_threshold=0.3)
+    det.model.config = det.config = dataclasses.replace(det.config, region=region)
+    onnx_det = use_onnx_backend(det, exported)
+    assert isinstance(onnx_det.model, OnnxE3GNet) and onnx_det.model.config.region.inference_regions == 32
+    rgb, depth, k = tabletop_frame(320, 192, seed=3)
+    assert len(onnx_det.detect(rgb, depth, k).grasps) > 0
 
 
 def test_backend_refuses_missing_or_corrupt_graph(tmp_path: Path) -> None:
