@@ -331,9 +331,15 @@ def _use_onnxruntime(detector: GraspDetector, cache_dir: str | Path | None, thre
     )
     try:
         detector = use_onnx_backend(detector, folder, threads=threads)
-    except OnnxBackendError as err:  # auto must still start: torch runs the same fp32 network
-        log.warning("precision auto: onnxruntime not used (%s); the network runs in torch fp32", err)
-        return detector
+    except OnnxBackendError as err:
+        # A read-only or stale cache (a container's image folder, other weights mounted): export into a
+        # temporary folder instead, once per start; auto must still start, so torch runs if that fails too.
+        log.warning("precision auto: no usable onnxruntime graphs in %s (%s); exporting them for this run", folder, err)
+        try:
+            detector = use_onnx_backend(detector, None, threads=threads)
+        except OnnxBackendError as again:
+            log.warning("precision auto: onnxruntime not used (%s); the network runs in torch fp32", again)
+            return detector
     detector.card = {**detector.card, "precision": "fp32"}
     return detector
 

@@ -12,6 +12,7 @@ import torch
 from benchmarks.frames import tabletop_frame
 from model.cli_detect import build_parser
 from model.detector import GraspDetector
+from model.onnx_export import OnnxExportError
 from model.precision import (
     INT8_FILE,
     PRECISIONS,
@@ -196,15 +197,25 @@ def test_auto_without_bf16_exports_once_per_model_and_matches_torch(monkeypatch:
     assert graph.stat().st_mtime_ns != stamp and recorded == "random-init-tiny-seed1"
 
 
-def test_auto_falls_back_to_torch_where_the_cache_cannot_be_written(monkeypatch: pytest.MonkeyPatch,
-                                                                   tmp_path: Path) -> None:  # fmt: skip
+def test_auto_exports_for_the_run_where_the_cache_cannot_be_written(monkeypatch: pytest.MonkeyPatch,
+                                                                    tmp_path: Path) -> None:  # fmt: skip
+    import model.onnx_backend as onnx_backend
     import model.precision as precision
 
     monkeypatch.setattr(precision, "bf16_supported", lambda: False)
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
     detector = apply_precision(_detector(), "auto", cache_dir=blocker / "graphs")
-    assert not detector.model_id.endswith("+onnx") and type(detector.model).__name__ == "E3GNet"
+    assert detector.model_id.endswith("+onnx")  # exported into a temporary folder for this run
+    assert not Path(detector.card["onnx_dir"]).is_relative_to(blocker)
+
+    # Where no export works at all, auto still starts: torch runs the same fp32 network.
+    def failing_export(*_args: object, **_kwargs: object) -> None:
+        raise OnnxExportError("the exporter failed")
+
+    monkeypatch.setattr(onnx_backend, "export_onnx", failing_export)
+    fallback = apply_precision(_detector(), "auto", cache_dir=blocker / "graphs")
+    assert not fallback.model_id.endswith("+onnx") and type(fallback.model).__name__ == "E3GNet"
 
 
 def test_the_service_traces_the_fp32_graph_only_where_it_runs(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
