@@ -292,31 +292,10 @@ def _use_int8(
             model = OnnxE3GNet(net, path, None, threads=threads)
         except OnnxBackendError as err:
             raise PrecisionError(f"int8: the quantised graph does not load: {err}") from err
-    # onnxruntime's worker threads spin after each run by default; on a 2-core host that spinning starves the
-    # torch ops (region centre proposal, rotation heatmap head) after the dense pass, so this session does not spin.
-    model.dense_session = _non_spinning_session(path, threads or torch_threads())
+    # (OnnxE3GNet's sessions do not spin: that would starve the torch ops after the dense pass on 2 cores.)
     detector.model = model
     detector.card = {**detector.card, "int8_graph": str(path)}
     return detector
-
-
-def torch_threads() -> int:
-    """torch's intra-op thread count (imported lazily)."""
-    import torch
-
-    return int(torch.get_num_threads())
-
-
-def _non_spinning_session(path: Path, threads: int) -> Any:
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
 def _use_onnxruntime(detector: GraspDetector, cache_dir: str | Path | None, threads: int | None) -> GraspDetector:
