@@ -247,7 +247,7 @@ def build_input(
 def _native_input(
     rgb: torch.Tensor, depth_m: torch.Tensor, intrinsics: torch.Tensor, config: InputConfig
 ) -> torch.Tensor | None:
-    """:func:`build_input` in one compiled pass (the same float32 values, 0.9 -> 0.2 ms at 320×180), or None.
+    """:func:`build_input` in one compiled pass (the same float32 values, 0.9 -> 0.3 ms at 320×180), or None.
 
     Only for what it stands for exactly: CPU float32 tensors that need no gradient, with RGB in
     channels-last memory (as :func:`collate` makes it) or contiguous.
