@@ -77,7 +77,7 @@ def quaternion_to_matrix(quaternions: np.ndarray) -> np.ndarray:
 
 def _column(values: Any, n: int, dtype: type) -> np.ndarray:
     """(n,) own copy of ``values`` (one per grasp, or one for all); np.broadcast_to only where it must broadcast."""
-    array = np.asarray(values, dtype=dtype)
+    array: np.ndarray = np.asarray(values, dtype=dtype)
     if array.ndim == 0:
         return np.full(n, array, dtype=dtype)
     if array.shape == (n,):
