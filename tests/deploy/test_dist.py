@@ -194,8 +194,9 @@ def test_server_wheel_detects_on_its_bundled_sample(server_venv: Path, tmp_path:
     cmd += ["--top-k", "5", "--output", str(out)]
     _run(cmd, cwd=tmp_path)
     result = json.loads(out.read_text())
-    # The weights the wheel carries, not a random init (+bf16 where the default precision "auto" runs bf16).
-    assert result["model_id"] in (MODEL_ID, f"{MODEL_ID}+bf16")
+    # The weights the wheel carries, not a random init. The default precision "auto" runs bf16 where the CPU has
+    # native bf16, else onnxruntime where it is installed (the serve lock has it; the wheel's [onnx] extra).
+    assert result["model_id"] in (MODEL_ID, f"{MODEL_ID}+bf16", f"{MODEL_ID}+onnx")
     assert 1 <= len(result["grasps"]) <= 5
     positions = np.array([g["position"] for g in result["grasps"]])
     assert np.isfinite(positions).all() and (positions[:, 2] > 0).all()
