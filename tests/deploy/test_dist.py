@@ -191,12 +191,11 @@ def test_server_wheel_detects_on_its_bundled_sample(server_venv: Path, tmp_path:
     out = tmp_path / "grasps.json"
     cmd = [str(server_venv.parent / "e3grasp"), "detect", "--rgb", str(sample / "rgb.png")]
     cmd += ["--depth", str(sample / "depth.png"), "--intrinsics", str(sample / "intrinsics.json")]
-    cmd += ["--top-k", "5", "--output", str(out)]
+    # fp32: the same answer on every host, and no onnxruntime export (tests/model/test_precision.py tests auto).
+    cmd += ["--top-k", "5", "--precision", "fp32", "--output", str(out)]
     _run(cmd, cwd=tmp_path)
     result = json.loads(out.read_text())
-    # The weights the wheel carries, not a random init. The default precision "auto" runs bf16 where the CPU has
-    # native bf16, else onnxruntime where it is installed (the serve lock has it; the wheel's [onnx] extra).
-    assert result["model_id"] in (MODEL_ID, f"{MODEL_ID}+bf16", f"{MODEL_ID}+onnx")
+    assert result["model_id"] == MODEL_ID  # the weights the wheel carries, not a random init
     assert 1 <= len(result["grasps"]) <= 5
     positions = np.array([g["position"] for g in result["grasps"]])
     assert np.isfinite(positions).all() and (positions[:, 2] > 0).all()

@@ -132,12 +132,11 @@ def test_flags_exist_on_detect_serve_and_bench() -> None:
     assert bench_parser().parse_args([]).precision == "auto"
 
 
-def test_auto_is_bf16_exactly_where_the_cpu_has_native_bf16(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_auto_is_bf16_exactly_where_the_cpu_has_native_bf16(monkeypatch: pytest.MonkeyPatch) -> None:
     from service.__main__ import load_backend
     from service.config import parse_settings
 
-    monkeypatch.delenv("E3GRASP_PRECISION", raising=False)
-    monkeypatch.setenv("E3GRASP_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("E3GRASP_PRECISION", raising=False)  # the graphs go to the tests' cache (conftest.py)
     settings = parse_settings(["--random-init"])
     assert settings.precision == "auto"
     detector = load_backend(_detector(), settings)
@@ -218,13 +217,12 @@ def test_auto_exports_for_the_run_where_the_cache_cannot_be_written(monkeypatch:
     assert not fallback.model_id.endswith("+onnx") and type(fallback.model).__name__ == "E3GNet"
 
 
-def test_the_service_traces_the_fp32_graph_only_where_it_runs(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_the_service_traces_the_fp32_graph_only_where_it_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     import model.precision as precision
     from service.__main__ import load_backend, load_detector
     from service.config import parse_settings
 
     monkeypatch.setattr(precision, "bf16_supported", lambda: False)
-    monkeypatch.setenv("E3GRASP_CACHE_DIR", str(tmp_path))
     assert precision.runs_torch_fp32("fp32") and not precision.runs_torch_fp32("bf16")
     assert not precision.runs_torch_fp32("int8") and not precision.runs_torch_fp32("fp32", backend="onnx")
     assert not precision.runs_torch_fp32("auto")  # onnxruntime runs it here
