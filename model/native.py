@@ -355,6 +355,11 @@ def region_features(features: np.ndarray, strides: tuple[int, int, int], grid: n
         raise ValueError(f"out must be C-contiguous float32 of shape ({b * regions}, >= {c}, {cells})")
     if out.shape[1] < c or out.shape[2] != cells:
         raise ValueError(f"out must have shape ({b * regions}, >= {c}, {cells}), got {out.shape}")
+    # The C loop trusts that every frame is one block of C·H·W values in one of these two layouts.
+    if tuple(strides) not in ((h * w, w, 1), (1, w * c, c)):
+        raise ValueError(f"features strides {tuple(strides)} are neither NCHW nor channels-last for {features.shape}")
+    if features.strides[0] != c * h * w * 4 or tuple(s // 4 for s in features.strides[1:]) != tuple(strides):
+        raise ValueError(f"features memory {features.strides} does not match the strides {tuple(strides)}")
     status = lib.e3g_region_features(
         _address(features), b, c, h, w, *strides, _address(points), regions, cells, out.shape[1], _address(out)
     )

@@ -138,6 +138,10 @@ def test_region_features_refuse_arrays_of_the_wrong_shape() -> None:
         native.region_features(features, (36, 6, 1), grid, np.empty((2, 3, 9), np.float32))  # fewer channels
     with pytest.raises(ValueError, match="grid"):
         native.region_features(features, (36, 6, 1), grid[0], np.empty((2, 6, 9), np.float32))
+    with pytest.raises(ValueError, match="strides"):  # strides that would read past the frame
+        native.region_features(features, (72, 6, 1), grid, np.empty((2, 6, 9), np.float32))
+    with pytest.raises(ValueError, match="memory"):  # an NCHW array described as channels-last
+        native.region_features(features, (1, 24, 4), grid, np.empty((2, 6, 9), np.float32))
 
 
 def test_cell_min_depth_equals_torch_min_pool(monkeypatch: pytest.MonkeyPatch) -> None:
