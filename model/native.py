@@ -37,9 +37,9 @@ __all__ = [
     "sensor_box_counts",
 ]
 
-# Arrays travel as bare addresses (``_address``): ctypes' ndpointer checks cost ~3 us an argument, 0.4 ms a
-# frame over the calls, and every array here has already been made C-contiguous of the right dtype by
-# ``_shaped`` or allocated here. The callers hold a name on each array until the call returns.
+# Arrays travel as bare addresses (``_address``): ctypes' ndpointer checks cost ~3 us an argument (~20 us a
+# call), and every array here has already been made C-contiguous of the right dtype by ``_shaped`` or
+# allocated here. The callers hold a name on each array until the call returns.
 _PTR, _I64, _F64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
 # e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
 _TOO_LARGE = 3
@@ -334,12 +334,11 @@ def network_input(
     return out
 
 
-def region_features(features: np.ndarray, strides: tuple[int, int, int], grid: np.ndarray, out: np.ndarray) -> bool:
+def region_features(features: np.ndarray, grid: np.ndarray, out: np.ndarray) -> bool:
     """Bilinear region samples (``grid_sample``'s values) into ``out[:, :C]``; False without the kernels.
 
     Args:
-        features: (B, C, H, W) float32 whose frames are C·H·W contiguous values each (NCHW or channels-last
-            memory); ``strides`` are the element strides of its channel, row and column axes.
+        features: (B, C, H, W) float32 in NCHW or channels-last memory (each frame one block of C·H·W values).
         grid: (B, R, S, 2) float32 sampling points (x, y) in [−1, 1]: S cells for each of R regions.
         out: (B·R, C_out, S) float32, C_out ≥ C, C-contiguous: the first C channels are written.
     """
@@ -356,12 +355,11 @@ def region_features(features: np.ndarray, strides: tuple[int, int, int], grid: n
     if out.shape[1] < c or out.shape[2] != cells:
         raise ValueError(f"out must have shape ({b * regions}, >= {c}, {cells}), got {out.shape}")
     # The C loop trusts that every frame is one block of C·H·W values in one of these two layouts.
-    if tuple(strides) not in ((h * w, w, 1), (1, w * c, c)):
-        raise ValueError(f"features strides {tuple(strides)} are neither NCHW nor channels-last for {features.shape}")
-    if features.strides[0] != c * h * w * 4 or tuple(s // 4 for s in features.strides[1:]) != tuple(strides):
-        raise ValueError(f"features memory {features.strides} does not match the strides {tuple(strides)}")
+    strides = tuple(step // features.itemsize for step in features.strides)
+    if strides not in ((c * h * w, h * w, w, 1), (c * h * w, 1, w * c, c)):
+        raise ValueError(f"features strides {features.strides} are neither NCHW nor channels-last for {features.shape}")
     status = lib.e3g_region_features(
-        _address(features), b, c, h, w, *strides, _address(points), regions, cells, out.shape[1], _address(out)
+        _address(features), b, c, h, w, *strides[1:], _address(points), regions, cells, out.shape[1], _address(out)
     )
     _check(status, "e3g_region_features")
     return True

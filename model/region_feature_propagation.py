@@ -280,9 +280,7 @@ def _native_region_features(features: torch.Tensor, grid: torch.Tensor, grid_siz
     k = grid.shape[1] // grid_size
     out = torch.empty(b * k, d + 2, grid_size, grid_size)
     cells = grid.reshape(b, k, grid_size * grid_size, 2).numpy()
-    filled = native.region_features(
-        features.numpy(), tuple(features.stride()[1:]), cells, out.numpy().reshape(b * k, d + 2, -1)
-    )
+    filled = native.region_features(features.numpy(), cells, out.numpy().reshape(b * k, d + 2, -1))
     return out if filled else None
 
 

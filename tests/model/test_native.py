@@ -133,15 +133,15 @@ def test_region_features_match_grid_sample(monkeypatch: pytest.MonkeyPatch) -> N
 def test_region_features_refuse_arrays_of_the_wrong_shape() -> None:
     features = np.zeros((1, 4, 6, 6), np.float32)
     grid = np.zeros((1, 2, 9, 2), np.float32)
-    assert native.region_features(features, (36, 6, 1), grid, np.empty((2, 6, 9), np.float32))
+    assert native.region_features(features, grid, np.empty((2, 6, 9), np.float32))
+    assert native.region_features(features.transpose(0, 2, 3, 1).copy().transpose(0, 3, 1, 2), grid,
+                                  np.empty((2, 6, 9), np.float32))  # channels-last memory  # fmt: skip
     with pytest.raises(ValueError, match="out"):
-        native.region_features(features, (36, 6, 1), grid, np.empty((2, 3, 9), np.float32))  # fewer channels
+        native.region_features(features, grid, np.empty((2, 3, 9), np.float32))  # fewer channels than the map
     with pytest.raises(ValueError, match="grid"):
-        native.region_features(features, (36, 6, 1), grid[0], np.empty((2, 6, 9), np.float32))
-    with pytest.raises(ValueError, match="strides"):  # strides that would read past the frame
-        native.region_features(features, (72, 6, 1), grid, np.empty((2, 6, 9), np.float32))
-    with pytest.raises(ValueError, match="memory"):  # an NCHW array described as channels-last
-        native.region_features(features, (1, 24, 4), grid, np.empty((2, 6, 9), np.float32))
+        native.region_features(features, grid[0], np.empty((2, 6, 9), np.float32))
+    with pytest.raises(ValueError, match="strides"):  # a view whose frames are not one block: the C would overrun
+        native.region_features(np.zeros((1, 4, 6, 12), np.float32)[..., ::2], grid, np.empty((2, 6, 9), np.float32))
 
 
 def test_cell_min_depth_equals_torch_min_pool(monkeypatch: pytest.MonkeyPatch) -> None:
