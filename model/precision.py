@@ -318,6 +318,8 @@ def _use_onnxruntime(detector: GraspDetector, cache_dir: str | Path | None, thre
             detector = use_onnx_backend(detector, None, threads=threads)
         except OnnxBackendError as again:
             log.warning("precision auto: onnxruntime not used (%s); the network runs in torch fp32", again)
+            if detector.device.type == "cpu":
+                detector.model.freeze_dense()  # the service skipped the trace, expecting onnxruntime
             return detector
     detector.card = {**detector.card, "precision": "fp32"}
     return detector

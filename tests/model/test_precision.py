@@ -213,8 +213,10 @@ def test_auto_exports_for_the_run_where_the_cache_cannot_be_written(monkeypatch:
         raise OnnxExportError("the exporter failed")
 
     monkeypatch.setattr(onnx_backend, "export_onnx", failing_export)
-    fallback = apply_precision(_detector(), "auto", cache_dir=blocker / "graphs")
+    unfrozen = GraspDetector.random_init("tiny", input_size=SIZE, freeze=False)  # as the service builds it
+    fallback = apply_precision(unfrozen, "auto", cache_dir=blocker / "graphs")
     assert not fallback.model_id.endswith("+onnx") and type(fallback.model).__name__ == "E3GNet"
+    assert fallback.model._dense_graph is not None  # torch's fp32 pass runs as the frozen graph after all
 
 
 def test_the_service_traces_the_fp32_graph_only_where_it_runs(monkeypatch: pytest.MonkeyPatch) -> None:
