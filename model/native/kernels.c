@@ -543,19 +543,12 @@ E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_
                                 int64_t stride_y, int64_t stride_x, const float *grid, int64_t regions,
                                 int64_t cells, int64_t out_channels, float *out) {
     if (b < 0 || c < 0 || h < 1 || w < 1 || regions < 0 || cells < 0 || out_channels < c) return E3G_BAD_ARGUMENT;
-    /* per cell of one region: the element offsets of its four corners and their weights (0 for one outside) */
-    int64_t *offsets = malloc((size_t)(cells > 0 ? 4 * cells : 1) * sizeof(int64_t));
-    float *weights = malloc((size_t)(cells > 0 ? 4 * cells : 1) * sizeof(float));
-    if (!offsets || !weights) {
-        free(offsets);
-        free(weights);
-        return E3G_NO_MEMORY;
-    }
     const float half_w = (float)w / 2.0f, half_h = (float)h / 2.0f;
     for (int64_t f = 0; f < b; f++) {
         const float *map = input + f * c * h * w;
         for (int64_t r = 0; r < regions; r++) {
             const float *g = grid + (f * regions + r) * cells * 2;
+            float *region = out + (f * regions + r) * out_channels * cells;
             for (int64_t p = 0; p < cells; p++) {
                 const float x = (g[2 * p] + 1.0f) * half_w - 0.5f;
                 const float y = (g[2 * p + 1] + 1.0f) * half_h - 0.5f;
@@ -567,26 +560,18 @@ E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_
                 const int64_t x0 = near_x ? (int64_t)x_west : -2, y0 = near_y ? (int64_t)y_north : -2;
                 const int west = x0 >= 0 && x0 < w, east = x0 + 1 >= 0 && x0 + 1 < w;
                 const int north = y0 >= 0 && y0 < h, south = y0 + 1 >= 0 && y0 + 1 < h;
-                const int inside[4] = {north && west, north && east, south && west, south && east};
-                const int64_t corner[4] = {y0 * stride_y + x0 * stride_x, y0 * stride_y + (x0 + 1) * stride_x,
-                                           (y0 + 1) * stride_y + x0 * stride_x,
-                                           (y0 + 1) * stride_y + (x0 + 1) * stride_x};
-                const float weight[4] = {north_t * west_t, north_t * east_t, south_t * west_t, south_t * east_t};
-                for (int q = 0; q < 4; q++) {
-                    offsets[4 * p + q] = inside[q] ? corner[q] : 0;
-                    weights[4 * p + q] = inside[q] ? weight[q] : 0.0f;
-                }
-            }
-            /* Cell by cell, channels innermost: a cell's corners and weights are loaded once, and with channels-last
-             * memory (the caller's layout) the channel loop reads contiguous values and vectorises. */
-            float *region = out + (f * regions + r) * out_channels * cells;
-            for (int64_t p = 0; p < cells; p++) {
-                const float *nw = map + offsets[4 * p], *ne = map + offsets[4 * p + 1];
-                const float *sw = map + offsets[4 * p + 2], *se = map + offsets[4 * p + 3];
-                const float w_nw = weights[4 * p], w_ne = weights[4 * p + 1];
-                const float w_sw = weights[4 * p + 2], w_se = weights[4 * p + 3];
-                float *dst = region + p;
                 /* a corner outside reads the map's first value with weight 0: zero for finite features */
+                const float *nw = map + (north && west ? y0 * stride_y + x0 * stride_x : 0);
+                const float *ne = map + (north && east ? y0 * stride_y + (x0 + 1) * stride_x : 0);
+                const float *sw = map + (south && west ? (y0 + 1) * stride_y + x0 * stride_x : 0);
+                const float *se = map + (south && east ? (y0 + 1) * stride_y + (x0 + 1) * stride_x : 0);
+                const float w_nw = north && west ? north_t * west_t : 0.0f;
+                const float w_ne = north && east ? north_t * east_t : 0.0f;
+                const float w_sw = south && west ? south_t * west_t : 0.0f;
+                const float w_se = south && east ? south_t * east_t : 0.0f;
+                /* channels innermost: with channels-last memory (the caller's layout) the loop reads contiguous
+                 * values and vectorises */
+                float *dst = region + p;
                 for (int64_t ch = 0; ch < c; ch++) {
                     const int64_t at = ch * stride_c;
                     dst[ch * cells] = nw[at] * w_nw + ne[at] * w_ne + sw[at] * w_sw + se[at] * w_se;
@@ -594,8 +579,6 @@ E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_
             }
         }
     }
-    free(offsets);
-    free(weights);
     return E3G_OK;
 }
 
