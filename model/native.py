@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "above_plane",
     "area_downsample",
     "available",
     "cell_min_depth",
@@ -33,14 +34,19 @@ __all__ = [
     "grasp_collision_counts",
     "library_path",
     "network_input",
+    "plane_band",
+    "plane_ransac",
     "region_features",
+    "region_moments",
     "sensor_box_counts",
+    "standing_labels",
+    "valid_depth",
 ]
 
 # Arrays travel as bare addresses (``_address``): ctypes' ndpointer checks cost ~3 us an argument (~20 us a
 # call), and every array here has already been made C-contiguous of the right dtype by ``_shaped`` or
 # allocated here. The callers hold a name on each array until the call returns.
-_PTR, _I64, _F64 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
+_PTR, _I64, _F64, _F32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_float
 # e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
 _TOO_LARGE = 3
 # Depth dtypes e3g_sensor_box_counts reads, by its dtype code.
@@ -111,6 +117,29 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_region_features.argtypes = [
         _PTR, *[_I64] * 4, *[_I64] * 3,  # input (float32), b, c, h, w, element strides of c, y, x
         _PTR, _I64, _I64, _I64, _PTR,  # grid (float32), regions, cells, out channels, out (float32)
+    ]  # fmt: skip
+    lib.e3g_valid_depth.restype = ctypes.c_int
+    lib.e3g_valid_depth.argtypes = [_PTR, *[_I64] * 4, _PTR]  # src (float32), h, w, strides y, x, out
+    lib.e3g_plane_ransac.restype = ctypes.c_int
+    lib.e3g_plane_ransac.argtypes = [
+        _PTR, _I64, _I64, _PTR, _PTR,  # depth, h, w, ray x, ray y (float32)
+        _I64, _PTR, _I64, _PTR,  # sample size, triplets (int64), iterations, up (float32 or NULL)
+        _F32, _F32, _I64, _I64,  # min cos, band, prescore step, finalists
+        _PTR, _PTR, _PTR,  # best (int64), normal, point (float32, out)
+    ]  # fmt: skip
+    lib.e3g_plane_band.restype = ctypes.c_int
+    lib.e3g_plane_band.argtypes = [_PTR, _I64, _I64, _PTR, _PTR, _PTR, _F32, _F32, _PTR]
+    lib.e3g_above_plane.restype = ctypes.c_int
+    lib.e3g_above_plane.argtypes = [_PTR, _I64, _I64, _PTR, _PTR, _PTR, _F32, _F32, _F32, _PTR]
+    lib.e3g_standing_labels.restype = ctypes.c_int
+    lib.e3g_standing_labels.argtypes = [
+        _PTR, _PTR, _I64, _I64, _I64,  # labels (int32), depth (float32), h, w, count
+        _F32, _F64, _I64, _PTR,  # pixel scale, min area, border, out (uint8)
+    ]  # fmt: skip
+    lib.e3g_region_moments.restype = ctypes.c_int
+    lib.e3g_region_moments.argtypes = [
+        _PTR, _I64, _I64, ctypes.c_int32, _PTR, _PTR, _PTR,  # labels (int32), h, w, label, depth, ray x, ray y
+        _I64, _I64, _PTR, _PTR, _PTR,  # region pixels, sample, region (uint8), origin, scatter (float64, out)
     ]  # fmt: skip
     return lib
 
@@ -383,3 +412,163 @@ def cell_min_depth(depth: np.ndarray, stride: int, cells: tuple[int, int]) -> np
     out = np.empty((b, *cells), dtype=np.float32)
     _check(lib.e3g_cell_min_depth(_address(image), b, h, w, stride, *cells, _address(out)), "e3g_cell_min_depth")
     return out
+
+
+# ---------------------------------------------------------------------------------------- workspace="auto"
+# The twins of model.workspace's numpy steps on a work map: (h, w) float32 depth (0 = invalid) with its
+# float32 pixel rays ray_x (w,) and ray_y (h,); a point is depth · (ray_x, ray_y, 1).
+
+
+def _work_map(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray) -> tuple[np.ndarray, ...]:
+    image = _shaped(depth, depth.shape, "depth", np.float32)
+    if image.ndim != 2:
+        raise ValueError(f"depth must be 2-D, got shape {depth.shape}")
+    h, w = image.shape
+    return image, _shaped(ray_x, (w,), "ray_x", np.float32), _shaped(ray_y, (h,), "ray_y", np.float32)
+
+
+def valid_depth(depth: np.ndarray) -> np.ndarray | None:
+    """(h, w) float32 copy of a 2-D depth view (any strides), 0 where not finite or ≤ 0; None without kernels."""
+    lib = _library()
+    if lib is None or depth.ndim != 2 or depth.dtype != np.float32:
+        return None
+    if any(step < 0 or step % depth.itemsize for step in depth.strides):
+        return None
+    h, w = depth.shape
+    out = np.empty((h, w), dtype=np.float32)
+    stride_y, stride_x = (step // depth.itemsize for step in depth.strides)
+    src = depth.__array_interface__["data"][0]
+    _check(lib.e3g_valid_depth(src, h, w, stride_y, stride_x, _address(out)), "e3g_valid_depth")
+    return out
+
+
+def plane_ransac(
+    depth: np.ndarray,
+    ray_x: np.ndarray,
+    ray_y: np.ndarray,
+    n_sample: int,
+    triplets: np.ndarray,
+    up: np.ndarray | None,
+    min_cos: float,
+    band: float,
+    prescore_step: int,
+    finalists: int,
+) -> tuple[np.ndarray, np.ndarray] | None | bool:
+    """``model.workspace._ransac_plane`` of ``n_sample`` evenly spread valid pixels of a work map.
+
+    Args:
+        depth, ray_x, ray_y: the work map.
+        n_sample: sample size, at most the number of valid pixels.
+        triplets: (T, 3) int64 sample indices of each hypothesis' three points.
+        up: (3,) the up direction hypotheses must face within ``min_cos``, or None.
+        min_cos, band, prescore_step, finalists: the RANSAC settings.
+
+    Returns:
+        (normal, point) as float64, None when no hypothesis qualifies, or False without the kernels.
+    """
+    lib = _library()
+    if lib is None:
+        return False
+    image, rx, ry = _work_map(depth, ray_x, ray_y)
+    picks = np.ascontiguousarray(triplets, dtype=np.int64)
+    if picks.ndim != 2 or picks.shape[1] != 3:
+        raise ValueError(f"triplets must have shape (T, 3), got {picks.shape}")
+    up32 = None if up is None else _shaped(up, (3,), "up", np.float32)
+    best = np.full(1, -1, dtype=np.int64)
+    normal, point = np.zeros(3, dtype=np.float32), np.zeros(3, dtype=np.float32)
+    status = lib.e3g_plane_ransac(
+        _address(image), *image.shape, _address(rx), _address(ry), n_sample, _address(picks), len(picks),
+        None if up32 is None else _address(up32), min_cos, band, prescore_step, finalists,
+        _address(best), _address(normal), _address(point),
+    )  # fmt: skip
+    _check(status, "e3g_plane_ransac")
+    if best[0] < 0:
+        return None
+    return normal.astype(np.float64), point.astype(np.float64)
+
+
+def plane_band(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray, offset: float,
+               band: float) -> np.ndarray | None:  # fmt: skip
+    """(h, w) uint8: valid pixels within ``band`` of the plane n·p + offset = 0 (float32); None without kernels."""
+    lib = _library()
+    if lib is None:
+        return None
+    image, rx, ry = _work_map(depth, ray_x, ray_y)
+    n = _shaped(normal, (3,), "normal", np.float32)
+    out = np.empty(image.shape, dtype=np.uint8)
+    status = lib.e3g_plane_band(_address(image), *image.shape, _address(rx), _address(ry), _address(n),
+                                np.float32(offset), band, _address(out))  # fmt: skip
+    _check(status, "e3g_plane_band")
+    return out
+
+
+def above_plane(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray, offset: float,
+                above: float, jump: float) -> np.ndarray | None:  # fmt: skip
+    """(h, w) uint8: valid pixels more than ``above`` over the plane and not the occluded rim of a depth jump.
+
+    None without the kernels.
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    image, rx, ry = _work_map(depth, ray_x, ray_y)
+    n = _shaped(normal, (3,), "normal", np.float32)
+    out = np.empty(image.shape, dtype=np.uint8)
+    status = lib.e3g_above_plane(_address(image), *image.shape, _address(rx), _address(ry), _address(n),
+                                 np.float32(offset), above, jump, _address(out))  # fmt: skip
+    _check(status, "e3g_above_plane")
+    return out
+
+
+def standing_labels(labels: np.ndarray, depth: np.ndarray, count: int, pixel_scale: float, min_area: float,
+                    border: int) -> np.ndarray | None:  # fmt: skip
+    """(h, w) uint8: pixels of the labels whose area reaches ``min_area`` and that keep off the border.
+
+    None without the kernels.
+
+    Args:
+        labels: (h, w) int32 connected-component labels in [0, count), 0 = none.
+        depth: (h, w) float32 depth (m).
+        count: the number of labels.
+        pixel_scale: fx · fy (float32): a pixel covers z² / pixel_scale m².
+        min_area: the least area of a standing thing (m²).
+        border: a label with a pixel within this many pixels of the edge does not stand.
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    ids = _shaped(labels, labels.shape, "labels", np.int32)
+    image = _shaped(depth, ids.shape, "depth", np.float32)
+    out = np.empty(ids.shape, dtype=np.uint8)
+    status = lib.e3g_standing_labels(_address(ids), _address(image), *ids.shape, count, pixel_scale, min_area,
+                                     border, _address(out))  # fmt: skip
+    _check(status, "e3g_standing_labels")
+    return out
+
+
+def region_moments(labels: np.ndarray, label: int, depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray,
+                   n_region: int, n_sample: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:  # fmt: skip
+    """(uint8 mask of ``label``, mean, 3×3 scatter matrix) of ``n_sample`` of its points; None without kernels.
+
+    Args:
+        labels: (h, w) int32 connected-component labels.
+        label: the region's label; it must cover ``n_region`` pixels.
+        depth, ray_x, ray_y: the work map (point = depth · ray, float64).
+        n_region: the region's pixel count.
+        n_sample: how many of its pixels, evenly spread in raster order, the moments are taken over.
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    ids = _shaped(labels, labels.shape, "labels", np.int32)
+    image, rx, ry = _work_map(depth, ray_x, ray_y)
+    if image.shape != ids.shape:
+        raise ValueError(f"labels {ids.shape} and depth {image.shape} differ in shape")
+    region = np.empty(ids.shape, dtype=np.uint8)
+    origin, scatter = np.empty(3), np.empty((3, 3))
+    status = lib.e3g_region_moments(
+        _address(ids), *ids.shape, label, _address(image), _address(rx), _address(ry), n_region, n_sample,
+        _address(region), _address(origin), _address(scatter),
+    )  # fmt: skip
+    _check(status, "e3g_region_moments")
+    return region, origin, scatter

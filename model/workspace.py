@@ -43,8 +43,13 @@ without a jump, so each of those rules keeps them (auto then kept ~300 of 512 ca
 carries the safety instead.
 
 Cost. The plane is fitted on a map at most :data:`PLANE_WIDTH_PX` wide: preemptive RANSAC scores all
-hypotheses in one matrix product on a strided sample of the valid points, the extent's hull is taken
-from the outline of the inlier region. The things are found on a map at most :data:`WORK_WIDTH_PX`
+hypotheses on a strided sample of the valid points, the extent's hull is taken from the outline of the
+inlier region. Where the install has them, the compiled kernels of :mod:`model.native` run the per-pixel
+and per-point steps (RANSAC, the band and above-plane maps, the label areas, the region's moments) with the
+numpy code's float32/float64 expressions in its order, so both decide bit for bit alike (a test compares
+them); OpenCV keeps the morphology, connected components, contours and hull. On the service's 320×180
+cloud of the tabletop benchmark frame that takes ``auto_workspace`` from 2.3–2.7 ms (numpy) to 1.1 ms
+(session 8, 2-core AMD EPYC). The things are found on a map at most :data:`WORK_WIDTH_PX`
 wide (the service's ~320-px collision cloud as it is); the extent test is a vectorised convex-polygon
 test. Measured on the postprocess inputs of the 20 real frames cropped to 16:9 and upscaled to
 1280×720 (the 320×180 cloud the detector passes), ``auto_workspace`` + ``keep``, the previous
@@ -73,6 +78,7 @@ import cv2
 import numpy as np
 from e3grasp_client.grasps import Grasps
 
+from model import native
 from model.types import CameraIntrinsics
 
 __all__ = [
@@ -200,8 +206,10 @@ class _WorkMap:
             depth_m = depth_m[::s, ::s]
             # Pixel (i, j) of the subsampled image is pixel (s·i, s·j) of the original.
             k = CameraIntrinsics(k.fx / s, k.fy / s, k.cx / s, k.cy / s)
-        depth = np.asarray(depth_m, dtype=np.float32)
-        depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
+        depth = native.valid_depth(depth_m)
+        if depth is None:
+            depth = np.asarray(depth_m, dtype=np.float32)
+            depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
         ray_x = ((np.arange(depth.shape[1], dtype=np.float64) - k.cx) / k.fx).astype(np.float32)
         ray_y = ((np.arange(depth.shape[0], dtype=np.float64) - k.cy) / k.fy).astype(np.float32)
         return cls(depth, k, ray_x, ray_y)
@@ -219,6 +227,23 @@ class _WorkMap:
         ray_dot_n = self.ray_y[:, None] * n[1] + (self.ray_x[None, :] * n[0] + n[2])
         return self.depth * ray_dot_n + np.float32(offset)
 
+    def band(self, normal: np.ndarray, offset: float, band: float) -> np.ndarray:
+        """(h, w) uint8: valid pixels within ``band`` of the plane n·p + offset = 0."""
+        mask = native.plane_band(self.depth, self.ray_x, self.ray_y, normal, offset, band)
+        if mask is None:
+            mask = ((self.depth > 0) & (np.abs(self.height(normal, offset)) < band)).astype(np.uint8)
+        return mask
+
+
+def _band_counts(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(K,) points of float32 (P, 3) ``points`` within the band of each plane n·p = offset of (K, 3) ``normals``.
+
+    Written out coordinate by coordinate (not a matrix product, whose summation order the BLAS picks), so
+    the compiled twin in :mod:`model.native` computes the same float32 values.
+    """
+    d = points[:, 0, None] * normals[:, 0] + points[:, 1, None] * normals[:, 1] + points[:, 2, None] * normals[:, 2]
+    return np.count_nonzero(np.abs(d - offsets) < np.float32(SUPPORT_BAND_M), axis=0)
+
 
 def _ransac_plane(
     points: np.ndarray, up: np.ndarray | None, rng: np.random.Generator
@@ -226,31 +251,63 @@ def _ransac_plane(
     """(normal, point) of the plane with most points within the band; None if no hypothesis qualifies.
 
     Preemptive RANSAC: all ``RANSAC_ITERATIONS`` hypotheses are scored at once on ``RANSAC_PRESCORE``
-    points (one matrix product), the ``RANSAC_FINALISTS`` best again on up to ``RANSAC_SAMPLE`` points.
+    points, the ``RANSAC_FINALISTS`` best again on up to ``RANSAC_SAMPLE`` points. The reference of
+    ``native.plane_ransac``, which computes the same float32 expressions in the same order.
     """
     if len(points) > RANSAC_SAMPLE:
         points = points[np.linspace(0, len(points) - 1, RANSAC_SAMPLE).astype(np.int64)]
     sample = points.astype(np.float32)
     triplets = sample[rng.integers(0, len(sample), size=(RANSAC_ITERATIONS, 3))]
     a, b, c = triplets[:, 0], triplets[:, 1], triplets[:, 2]
-    normals = np.cross(b - a, c - a)
-    length = np.linalg.norm(normals, axis=1)
-    ok = length > 1e-9
-    normals = normals / np.maximum(length, 1e-30)[:, None]
+    ab, ac = b - a, c - a
+    normals = np.stack(
+        [
+            ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1],
+            ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2],
+            ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0],
+        ],
+        axis=1,
+    )
+    length = np.sqrt(normals[:, 0] * normals[:, 0] + normals[:, 1] * normals[:, 1] + normals[:, 2] * normals[:, 2])
+    ok = length > np.float32(1e-9)
+    normals = normals / np.maximum(length, np.float32(1e-30))[:, None]
     if up is not None:
-        ok &= np.abs(normals @ np.asarray(up, dtype=np.float32)) >= math.cos(math.radians(MAX_TILT_FROM_UP_DEG))
+        u = np.asarray(up, dtype=np.float32)
+        tilt = np.abs(normals[:, 0] * u[0] + normals[:, 1] * u[1] + normals[:, 2] * u[2])
+        ok &= tilt >= np.float32(math.cos(math.radians(MAX_TILT_FROM_UP_DEG)))
     if not ok.any():
         return None
     normals, a = normals[ok], a[ok]
-    offsets = (a * normals).sum(1)
-    pre = sample[:: max(1, len(sample) // RANSAC_PRESCORE)]
-    counts = np.count_nonzero(np.abs(pre @ normals.T - offsets) < SUPPORT_BAND_M, axis=0)
+    offsets = a[:, 0] * normals[:, 0] + a[:, 1] * normals[:, 1] + a[:, 2] * normals[:, 2]
+    counts = _band_counts(sample[:: max(1, len(sample) // RANSAC_PRESCORE)], normals, offsets)
     finalists = np.argsort(-counts, kind="stable")[:RANSAC_FINALISTS]
-    counts = np.count_nonzero(np.abs(sample @ normals[finalists].T - offsets[finalists]) < SUPPORT_BAND_M, axis=0)
+    counts = _band_counts(sample, normals[finalists], offsets[finalists])
     best = int(finalists[int(np.argmax(counts))])
     if counts.max() == 0:
         return None
     return normals[best].astype(np.float64), a[best].astype(np.float64)
+
+
+def _plane_hypothesis(work: _WorkMap, n_valid: int, up: np.ndarray | None, seed: int
+                      ) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
+    """:func:`_ransac_plane` of the work map's valid pixels (at most ``RANSAC_SAMPLE``, evenly spread).
+
+    The compiled kernel gathers the sample and scores the hypotheses in one call; its fallback is the numpy
+    reference, with the same random triplets (drawn here from the same generator).
+    """
+    rng = np.random.default_rng(seed)
+    n_sample = min(n_valid, RANSAC_SAMPLE)
+    min_cos = math.cos(math.radians(MAX_TILT_FROM_UP_DEG))
+    found = native.plane_ransac(
+        work.depth, work.ray_x, work.ray_y, n_sample, rng.integers(0, n_sample, size=(RANSAC_ITERATIONS, 3)),
+        up, min_cos, SUPPORT_BAND_M, max(1, n_sample // RANSAC_PRESCORE), RANSAC_FINALISTS,
+    )  # fmt: skip
+    if found is not False:
+        return found
+    valid_index = np.flatnonzero(work.depth > 0)
+    if len(valid_index) > RANSAC_SAMPLE:
+        valid_index = valid_index[np.linspace(0, len(valid_index) - 1, RANSAC_SAMPLE).astype(np.int64)]
+    return _ransac_plane(work.points(valid_index), up, np.random.default_rng(seed))
 
 
 def _fit(work: _WorkMap, up: np.ndarray | None, seed: int) -> SupportPlane | None:
@@ -259,44 +316,54 @@ def _fit(work: _WorkMap, up: np.ndarray | None, seed: int) -> SupportPlane | Non
     n_valid = int(np.count_nonzero(valid))
     if n_valid < MIN_SUPPORT_POINTS:
         return None
-    valid_index = np.flatnonzero(valid)
-    if len(valid_index) > RANSAC_SAMPLE:
-        valid_index = valid_index[np.linspace(0, len(valid_index) - 1, RANSAC_SAMPLE).astype(np.int64)]
-    hypothesis = _ransac_plane(work.points(valid_index), up, np.random.default_rng(seed))
+    hypothesis = _plane_hypothesis(work, n_valid, up, seed)
     if hypothesis is None:
         return None
     normal, a = hypothesis
-    inlier_map = valid & (np.abs(work.height(normal, -float(normal @ a))) < SUPPORT_BAND_M)
+    inlier_map = work.band(normal, -float(normal @ a), SUPPORT_BAND_M)
     # The extent is one connected surface: the largest region of inlier pixels after a small opening.
-    opened = cv2.morphologyEx(inlier_map.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    opened = cv2.morphologyEx(inlier_map, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     count, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
     if count < 2:
         return None
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    region_mask = labels == largest
-    region_index = np.flatnonzero(region_mask)
-    if len(region_index) < max(MIN_SUPPORT_POINTS, MIN_SUPPORT_FRACTION * n_valid):
+    n_region = int(stats[largest, cv2.CC_STAT_AREA])
+    if n_region < max(MIN_SUPPORT_POINTS, MIN_SUPPORT_FRACTION * n_valid):
         return None
-    n_region = len(region_index)
-    if n_region > REFINE_SAMPLE:
-        region_index = region_index[np.linspace(0, n_region - 1, REFINE_SAMPLE).astype(np.int64)]
-    region = work.points(region_index)
-    origin = region.mean(axis=0)
-    centred = region - origin
-    _, vectors = np.linalg.eigh(centred.T @ centred)  # ascending eigenvalues: the normal is the first
+    n_sample = min(n_region, REFINE_SAMPLE)
+    moments = native.region_moments(labels, largest, depth, work.ray_x, work.ray_y, n_region, n_sample)
+    region_mask, origin, scatter = moments if moments is not None else _region_moments(work, labels, largest, n_sample)
+    _, vectors = np.linalg.eigh(scatter)  # ascending eigenvalues: the normal is the first
     refined = vectors[:, 0]
     offset = -float(refined @ origin)
     if offset < 0:  # the camera (the origin of the camera frame) is on the + side
         refined, offset = -refined, -offset
     basis = np.stack([vectors[:, 2], vectors[:, 1]])
     # The hull of a pixel region is the hull of its outer contour (the plane's image is a projective map).
-    contours, _ = cv2.findContours(region_mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    contours, _ = cv2.findContours(region_mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     w = depth.shape[1]
     outline = np.concatenate([cnt.reshape(-1, 2) for cnt in contours])
     outline_points = work.points(outline[:, 1].astype(np.int64) * w + outline[:, 0])
     coords = ((outline_points - origin) @ basis.T).astype(np.float32)
     hull = cv2.convexHull(coords).reshape(-1, 2).astype(np.float64)
     return SupportPlane(refined, offset, origin, basis, hull, n_region / n_valid)
+
+
+def _region_moments(work: _WorkMap, labels: np.ndarray, label: int, n_sample: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """(uint8 mask of ``label``, mean, 3×3 scatter) of ``n_sample`` of its points, evenly spread.
+
+    The reference of ``native.region_moments``: sums along the points' axis run in order, as its loops do.
+    """
+    region_mask = labels == label
+    region_index = np.flatnonzero(region_mask)
+    if len(region_index) > n_sample:
+        region_index = region_index[np.linspace(0, len(region_index) - 1, n_sample).astype(np.int64)]
+    region = work.points(region_index)
+    origin = region.mean(axis=0)
+    centred = region - origin
+    scatter = np.add.reduce(centred[:, :, None] * centred[:, None, :], axis=0)
+    return region_mask.astype(np.uint8), origin, scatter
 
 
 def fit_support_plane(
@@ -320,29 +387,37 @@ def fit_support_plane(
 def _standing(work: _WorkMap, plane: SupportPlane) -> np.ndarray:
     depth = work.depth
     k = work.intrinsics
-    height = work.height(plane.normal, plane.offset)
-    above = (depth > 0) & (height > ABOVE_PLANE_M)
-    # Occlusion edges: where a 4-neighbour is nearer by more than the jump (an invalid one counts as nearer),
-    # this pixel is the occluded surface's rim; dropping it (not the nearer one) cuts the two surfaces apart
-    # and keeps the nearer whole. The nearest of the pixel and its 4-neighbours is a cross-shaped erosion.
-    nearest = cv2.erode(depth, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
-    edge = depth - nearest > DEPTH_JUMP_M
-    count, labels = cv2.connectedComponents((above & ~edge).astype(np.uint8), connectivity=4)
+    candidates = native.above_plane(
+        depth, work.ray_x, work.ray_y, plane.normal, plane.offset, ABOVE_PLANE_M, DEPTH_JUMP_M
+    )
+    if candidates is None:
+        height = work.height(plane.normal, plane.offset)
+        above = (depth > 0) & (height > ABOVE_PLANE_M)
+        # Occlusion edges: where a 4-neighbour is nearer by more than the jump (an invalid one counts as
+        # nearer), this pixel is the occluded surface's rim; dropping it (not the nearer one) cuts the two
+        # surfaces apart and keeps the nearer whole. The nearest of the pixel and its 4-neighbours is a
+        # cross-shaped erosion.
+        nearest = cv2.erode(depth, cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)))
+        candidates = (above & ~(depth - nearest > DEPTH_JUMP_M)).astype(np.uint8)
+    count, labels = cv2.connectedComponents(candidates, connectivity=4)
     if count < 2:
         return np.zeros(depth.shape, dtype=bool)
-    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth. Only labelled pixels
-    # count (label 0 is no thing); each label's sum runs over its pixels in the same order either way.
-    labelled = np.flatnonzero(labels)
-    z = np.take(depth.ravel(), labelled)
-    area = np.bincount(np.take(labels.ravel(), labelled), weights=z * z / np.float32(k.fx * k.fy), minlength=count)
-    standing = area >= MIN_THING_AREA_M2
-    standing[0] = False
-    b = BORDER_PX
-    rim = np.concatenate([labels[:b].ravel(), labels[-b:].ravel(), labels[:, :b].ravel(), labels[:, -b:].ravel()])
-    standing[rim] = False  # a thing that leaves the image does not stand on the surface within its extent
-    things = np.take(standing, labels)  # standing[labels], without fancy indexing's overhead
+    # Each pixel covers (z / fx) · (z / fy) m² of a fronto-parallel surface at its depth.
+    pixel_scale = np.float32(k.fx * k.fy)
+    things = native.standing_labels(labels, depth, count, pixel_scale, MIN_THING_AREA_M2, BORDER_PX)
+    if things is None:
+        # Only labelled pixels count (label 0 is no thing); each label's sum runs over its pixels in raster order.
+        labelled = np.flatnonzero(labels)
+        z = np.take(depth.ravel(), labelled)
+        area = np.bincount(np.take(labels.ravel(), labelled), weights=z * z / pixel_scale, minlength=count)
+        standing = area >= MIN_THING_AREA_M2
+        standing[0] = False
+        b = BORDER_PX
+        rim = np.concatenate([labels[:b].ravel(), labels[-b:].ravel(), labels[:, :b].ravel(), labels[:, -b:].ravel()])
+        standing[rim] = False  # a thing that leaves the image does not stand on the surface within its extent
+        things = np.take(standing, labels).astype(np.uint8)  # standing[labels], without fancy indexing's overhead
     size = 2 * THING_DILATE_PX + 1
-    return cv2.dilate(things.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    return cv2.dilate(things, np.ones((size, size), np.uint8)).astype(bool)
 
 
 def standing_things(depth_m: np.ndarray, intrinsics: CameraIntrinsics, plane: SupportPlane) -> np.ndarray:

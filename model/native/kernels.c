@@ -10,6 +10,8 @@
  *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
  *   e3g_cell_min_depth    <->  model.region_feature_propagation._cell_depth (nearest valid depth per cell)
  *   e3g_region_features   <->  torch.nn.functional.grid_sample (bilinear, zero padding, align_corners off)
+ *   e3g_valid_depth, e3g_plane_ransac, e3g_plane_band, e3g_above_plane, e3g_standing_labels,
+ *   e3g_region_moments    <->  model.workspace's steps of workspace="auto"
  *
  * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
  * it where it installs the package) but never imported as a module.
@@ -607,5 +609,264 @@ E3G_API int e3g_cell_min_depth(const float *depth, int64_t b, int64_t h, int64_t
         for (int64_t i = 0; i < cells_y * cells_x; i++)
             if (!(cells[i] < 3.402823466e+38f)) cells[i] = 0.0f;
     }
+    return E3G_OK;
+}
+
+/*
+ * workspace="auto" (model.workspace). Each kernel evaluates the numpy reference's float32 expressions in the
+ * same order, so the maps and the chosen plane are the same bit for bit.
+ */
+
+/* A work map's depth: src (h, w) with element strides (stride_y, stride_x) into out (h, w), 0 where not finite
+ * or <= 0. */
+E3G_API int e3g_valid_depth(const float *src, int64_t h, int64_t w, int64_t stride_y, int64_t stride_x, float *out) {
+    if (h < 0 || w < 0 || stride_y < 0 || stride_x < 0) return E3G_BAD_ARGUMENT;
+    for (int64_t v = 0; v < h; v++) {
+        const float *row = src + v * stride_y;
+        for (int64_t u = 0; u < w; u++) {
+            const float z = row[u * stride_x];
+            out[v * w + u] = isfinite(z) && z > 0.0f ? z : 0.0f;
+        }
+    }
+    return E3G_OK;
+}
+
+/* Points of the plane's band: |((x nx + y ny) + z nz) - offset| < band, over n points in columns x, y, z. */
+static int64_t band_count(const float *x, const float *y, const float *z, int64_t n, const float *plane,
+                          float band) {
+    const float nx = plane[0], ny = plane[1], nz = plane[2], offset = plane[3];
+    int64_t count = 0;
+    for (int64_t i = 0; i < n; i++) count += fabsf(x[i] * nx + y[i] * ny + z[i] * nz - offset) < band;
+    return count;
+}
+
+/*
+ * Preemptive RANSAC of model.workspace._ransac_plane on a work map (depth 0 = invalid; point = depth * ray).
+ * The sample is n_sample of the valid pixels in raster order, spread as numpy.linspace picks them; each
+ * hypothesis t is the plane through sample points triplets[3 t .. 3 t + 2]. Hypotheses that are degenerate or
+ * (with up) tilted past min_cos are out; the others are scored on every prescore_step-th sample point, the
+ * `finalists` best (ties: the earlier one) again on all of them. best: the winner's index, or -1 when no
+ * hypothesis qualifies or none has a point in the band; normal, point: its float32 unit normal and first point.
+ */
+E3G_API int e3g_plane_ransac(const float *depth, int64_t h, int64_t w, const float *ray_x, const float *ray_y,
+                             int64_t n_sample, const int64_t *triplets, int64_t iterations, const float *up,
+                             float min_cos, float band, int64_t prescore_step, int64_t finalists, int64_t *best,
+                             float *normal_out, float *point_out) {
+    if (h < 0 || w < 0 || n_sample < 1 || iterations < 0 || prescore_step < 1 || finalists < 1) return E3G_BAD_ARGUMENT;
+    *best = -1;
+    int64_t n_valid = 0;
+    for (int64_t i = 0; i < h * w; i++) n_valid += depth[i] > 0.0f;
+    if (n_valid < n_sample) return E3G_BAD_ARGUMENT;
+    for (int64_t t = 0; t < 3 * iterations; t++)
+        if (triplets[t] < 0 || triplets[t] >= n_sample) return E3G_BAD_ARGUMENT;
+    const int64_t n_pre = (n_sample + prescore_step - 1) / prescore_step, slots = iterations > 0 ? iterations : 1;
+    /* columns: the sample's x, y, z, then the prescore points' (every prescore_step-th sample point) */
+    float *columns = malloc((size_t)(n_sample + n_pre) * 3 * sizeof(float));
+    float *planes = malloc((size_t)slots * 4 * sizeof(float));
+    int64_t *scores = malloc((size_t)slots * 2 * sizeof(int64_t));
+    if (columns == NULL || planes == NULL || scores == NULL) {
+        free(columns), free(planes), free(scores);
+        return E3G_NO_MEMORY;
+    }
+    float *sx = columns, *sy = sx + n_sample, *sz = sy + n_sample;
+    float *px = sz + n_sample, *py = px + n_pre, *pz = py + n_pre;
+    /* numpy.linspace(0, n_valid - 1, n_sample).astype(int64): i * step, truncated; the last is exact */
+    const int subsample = n_valid > n_sample;
+    const double step = n_sample > 1 ? (double)(n_valid - 1) / (double)(n_sample - 1) : 0.0;
+    int64_t seen = 0, taken = 0, target = 0;
+    for (int64_t i = 0; i < h * w && taken < n_sample; i++) {
+        const float z = depth[i];
+        if (!(z > 0.0f)) continue;
+        if (seen == target) {
+            const double zd = (double)z;
+            sx[taken] = (float)((double)ray_x[i % w] * zd);
+            sy[taken] = (float)((double)ray_y[i / w] * zd);
+            sz[taken] = z;
+            taken++;
+            if (!subsample) target = seen + 1;
+            else target = taken == n_sample - 1 ? n_valid - 1 : (int64_t)((double)taken * step);
+        }
+        seen++;
+    }
+    for (int64_t i = 0; i < n_pre; i++) {
+        px[i] = sx[i * prescore_step], py[i] = sy[i * prescore_step], pz[i] = sz[i * prescore_step];
+    }
+    int64_t kept = 0;
+    for (int64_t t = 0; t < iterations; t++) {
+        const int64_t ia = triplets[3 * t], ib = triplets[3 * t + 1], ic = triplets[3 * t + 2];
+        const float a[3] = {sx[ia], sy[ia], sz[ia]};
+        const float ab[3] = {sx[ib] - a[0], sy[ib] - a[1], sz[ib] - a[2]};
+        const float ac[3] = {sx[ic] - a[0], sy[ic] - a[1], sz[ic] - a[2]};
+        float n[3] = {ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2], ab[0] * ac[1] - ab[1] * ac[0]};
+        const float length = sqrtf(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        const float divisor = length > 1e-30f ? length : 1e-30f;
+        for (int i = 0; i < 3; i++) n[i] = n[i] / divisor;
+        int ok = length > 1e-9f;
+        if (up != NULL) ok = ok && fabsf(n[0] * up[0] + n[1] * up[1] + n[2] * up[2]) >= min_cos;
+        if (!ok) continue;
+        float *plane = planes + 4 * kept;
+        plane[0] = n[0], plane[1] = n[1], plane[2] = n[2];
+        plane[3] = a[0] * n[0] + a[1] * n[1] + a[2] * n[2];
+        scores[2 * kept] = band_count(px, py, pz, n_pre, plane, band);
+        scores[2 * kept + 1] = t;
+        kept++;
+    }
+    /* The finalists: the best prescores, ties to the earlier hypothesis (a stable sort of -count); the winner:
+     * the first finalist with the most points of the whole sample */
+    int64_t winner = -1, winner_count = -1;
+    for (int64_t f = 0; f < finalists && f < kept; f++) {
+        int64_t pick = -1;
+        for (int64_t j = 0; j < kept; j++)
+            if (scores[2 * j] >= 0 && (pick < 0 || scores[2 * j] > scores[2 * pick])) pick = j;
+        scores[2 * pick] = -1; /* taken */
+        const int64_t count = band_count(sx, sy, sz, n_sample, planes + 4 * pick, band);
+        if (count > winner_count) winner = pick, winner_count = count;
+    }
+    if (winner >= 0 && winner_count > 0) {
+        const int64_t t = scores[2 * winner + 1], ia = triplets[3 * t];
+        for (int i = 0; i < 3; i++) normal_out[i] = planes[4 * winner + i];
+        point_out[0] = sx[ia], point_out[1] = sy[ia], point_out[2] = sz[ia];
+        *best = t;
+    }
+    free(columns), free(planes), free(scores);
+    return E3G_OK;
+}
+
+/* Height above the plane n.p + offset = 0 of a work-map pixel: depth * ((ray_y ny) + ((ray_x nx) + nz)) + offset. */
+static inline float plane_height(float z, float rx, float ry, const float *n, float offset) {
+    return z * (ry * n[1] + (rx * n[0] + n[2])) + offset;
+}
+
+/* The support band of a plane: out = depth > 0 and |height| < band (model.workspace._fit's inlier map). */
+E3G_API int e3g_plane_band(const float *depth, int64_t h, int64_t w, const float *ray_x, const float *ray_y,
+                           const float *normal, float offset, float band, uint8_t *out) {
+    if (h < 0 || w < 0) return E3G_BAD_ARGUMENT;
+    for (int64_t v = 0; v < h; v++) {
+        const float *row = depth + v * w;
+        uint8_t *dst = out + v * w;
+        for (int64_t u = 0; u < w; u++)
+            dst[u] = (row[u] > 0.0f) & (fabsf(plane_height(row[u], ray_x[u], ray_y[v], normal, offset)) < band);
+    }
+    return E3G_OK;
+}
+
+/*
+ * Pixels of things above the plane (model.workspace._standing, before its connected components): depth > 0,
+ * height > above, and not the occluded rim of a depth jump (depth - the nearest of itself and its in-image
+ * 4-neighbours > jump: OpenCV's cross-shaped erosion, which ignores the border).
+ */
+E3G_API int e3g_above_plane(const float *depth, int64_t h, int64_t w, const float *ray_x, const float *ray_y,
+                            const float *normal, float offset, float above, float jump, uint8_t *out) {
+    if (h < 0 || w < 0) return E3G_BAD_ARGUMENT;
+    if (h == 0 || w == 0) return E3G_OK;
+    float *nearest = malloc((size_t)w * sizeof(float));
+    if (nearest == NULL) return E3G_NO_MEMORY;
+    for (int64_t v = 0; v < h; v++) {
+        const float *row = depth + v * w;
+        const float *up = v > 0 ? row - w : row, *down = v + 1 < h ? row + w : row;
+        /* min(self, up, down) (a missing row repeats this one), then left and right where they exist */
+        for (int64_t u = 0; u < w; u++) {
+            float m = row[u] < up[u] ? row[u] : up[u];
+            nearest[u] = m < down[u] ? m : down[u];
+        }
+        for (int64_t u = 1; u < w; u++) nearest[u] = row[u - 1] < nearest[u] ? row[u - 1] : nearest[u];
+        for (int64_t u = 0; u + 1 < w; u++) nearest[u] = row[u + 1] < nearest[u] ? row[u + 1] : nearest[u];
+        uint8_t *dst = out + v * w;
+        for (int64_t u = 0; u < w; u++) {
+            const float z = row[u];
+            dst[u] = (z > 0.0f) & (plane_height(z, ray_x[u], ray_y[v], normal, offset) > above) &
+                     !(z - nearest[u] > jump);
+        }
+    }
+    free(nearest);
+    return E3G_OK;
+}
+
+/*
+ * The things that stand (model.workspace._standing, after its connected components): a label stands when the
+ * area its pixels cover, the float64 sum in raster order of (z * z) / pixel_scale, reaches min_area and none of
+ * its pixels lies within `border` pixels of the image's edge. labels: (h, w) in [0, count), 0 = none;
+ * out: 1 on the pixels of standing labels.
+ */
+E3G_API int e3g_standing_labels(const int32_t *labels, const float *depth, int64_t h, int64_t w, int64_t count,
+                                float pixel_scale, double min_area, int64_t border, uint8_t *out) {
+    if (h < 0 || w < 0 || count < 1 || border < 0) return E3G_BAD_ARGUMENT;
+    double *area = calloc((size_t)count, sizeof(double));
+    uint8_t *standing = malloc((size_t)count);
+    if (area == NULL || standing == NULL) {
+        free(area), free(standing);
+        return E3G_NO_MEMORY;
+    }
+    /* A run of one label's pixels continues its running sum in a register: the same additions in the same
+     * order as adding each pixel into area[label], without a store and reload per pixel. */
+    int32_t current = 0;
+    double sum = 0.0;
+    for (int64_t i = 0; i < h * w; i++) {
+        const int32_t l = labels[i];
+        if (l == 0) continue;
+        if (l < 0 || l >= count) {
+            free(area), free(standing);
+            return E3G_BAD_ARGUMENT;
+        }
+        if (l != current) {
+            if (current > 0) area[current] = sum;
+            current = l, sum = area[l];
+        }
+        sum += (double)((depth[i] * depth[i]) / pixel_scale);
+    }
+    if (current > 0) area[current] = sum;
+    for (int64_t l = 0; l < count; l++) standing[l] = l > 0 && area[l] >= min_area;
+    for (int64_t v = 0; v < h; v++) {
+        const int edge_row = v < border || v >= h - border;
+        for (int64_t u = 0; u < w; u++)
+            if (edge_row || u < border || u >= w - border) standing[labels[v * w + u]] = 0;
+            else if (u == border && w - border > border) u = w - border - 1; /* skip the row's interior */
+    }
+    for (int64_t i = 0; i < h * w; i++) out[i] = standing[labels[i]];
+    free(area), free(standing);
+    return E3G_OK;
+}
+
+/*
+ * The support region's moments (model.workspace._fit's refinement): region: 1 on the pixels of `label`;
+ * origin: the mean of n_sample of its points (spread over its n_region pixels in raster order as
+ * numpy.linspace picks them), summed in order; scatter: the 3x3 sum over those points of (p - origin)(p - origin)^T,
+ * each entry summed in order. Points are float64: ray * depth.
+ */
+E3G_API int e3g_region_moments(const int32_t *labels, int64_t h, int64_t w, int32_t label, const float *depth,
+                               const float *ray_x, const float *ray_y, int64_t n_region, int64_t n_sample,
+                               uint8_t *region, double *origin, double *scatter) {
+    if (h < 0 || w < 0 || n_sample < 1 || n_sample > n_region) return E3G_BAD_ARGUMENT;
+    int64_t members = 0;
+    for (int64_t i = 0; i < h * w; i++) members += (region[i] = labels[i] == label);
+    if (members != n_region) return E3G_BAD_ARGUMENT;
+    double *points = malloc((size_t)n_sample * 3 * sizeof(double));
+    if (points == NULL) return E3G_NO_MEMORY;
+    const int subsample = n_region > n_sample;
+    const double step = n_sample > 1 ? (double)(n_region - 1) / (double)(n_sample - 1) : 0.0;
+    int64_t seen = 0, taken = 0, target = 0;
+    for (int64_t i = 0; i < h * w && taken < n_sample; i++) {
+        if (!region[i]) continue;
+        if (seen == target) {
+            const double z = (double)depth[i];
+            double *p = points + 3 * taken;
+            p[0] = (double)ray_x[i % w] * z, p[1] = (double)ray_y[i / w] * z, p[2] = z;
+            taken++;
+            if (!subsample) target = seen + 1;
+            else target = taken == n_sample - 1 ? n_region - 1 : (int64_t)((double)taken * step);
+        }
+        seen++;
+    }
+    double sum[3] = {0.0, 0.0, 0.0};
+    for (int64_t i = 0; i < n_sample; i++)
+        for (int k = 0; k < 3; k++) sum[k] += points[3 * i + k];
+    for (int k = 0; k < 3; k++) origin[k] = sum[k] / (double)n_sample;
+    for (int k = 0; k < 9; k++) scatter[k] = 0.0;
+    for (int64_t i = 0; i < n_sample; i++) {
+        const double c[3] = {points[3 * i] - origin[0], points[3 * i + 1] - origin[1], points[3 * i + 2] - origin[2]};
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) scatter[3 * r + k] += c[r] * c[k];
+    }
+    free(points);
     return E3G_OK;
 }

@@ -192,3 +192,72 @@ def test_with_extrinsics_the_support_plane_faces_up_even_when_a_wall_is_bigger()
     assert without is not None and abs(float(without.normal @ up_in_camera)) < 0.1  # the wall
     assert with_up is not None and float(with_up.normal @ up_in_camera) > 0.999  # the table
     assert with_up.offset == pytest.approx(0.5, abs=2e-3)
+
+
+def _noisy_scenes() -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """Depth maps with noise, holes, NaN/inf and tilted or missing tables, each with an up direction or None."""
+    rng = np.random.default_rng(7)
+    maps: list[tuple[np.ndarray, np.ndarray | None]] = []
+    for trial in range(6):
+        pose = look_down_pose(0.5 + 0.1 * trial)
+        boxes = [FLOOR, TABLE, ON_TABLE, BEYOND_EDGE, AT_BORDER][: 2 + trial % 4]
+        depth, _ = render_boxes(boxes, pose, K, SIZE)
+        depth = depth.astype(np.float32) + rng.normal(0, 0.002 * (trial % 3), SIZE[::-1]).astype(np.float32)
+        holes = rng.random(SIZE[::-1]) < 0.05 * trial
+        depth[holes] = (0.0, np.nan, np.inf, -1.0)[trial % 4]
+        up = None if trial % 2 else -pose[2, :3]
+        maps.append((depth, up))
+    maps.append((rng.uniform(0.3, 1.5, SIZE[::-1]).astype(np.float32), None))  # no plane at all
+    return maps
+
+
+def test_the_compiled_workspace_decides_exactly_as_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernels of model.native compute the numpy steps' float32 expressions in order: the same plane and maps."""
+    from model import native
+
+    if not native.available():
+        pytest.skip("this install has no compiled kernels")
+    library = native._library
+    planes = 0
+    for depth, up in _noisy_scenes():
+        for width in (SIZE[0], SIZE[0] * 2):  # the 320-px work map, and one subsampled from a 640-px map
+            image = cv2.resize(depth, (width, width * SIZE[1] // SIZE[0]), interpolation=cv2.INTER_NEAREST)
+            f = width / SIZE[0]
+            k = CameraIntrinsics(K.fx * f, K.fy * f, K.cx * f, K.cy * f)
+            compiled = auto_workspace(image, k, up=up)
+            monkeypatch.setattr(native, "_library", lambda: None)
+            reference = auto_workspace(image, k, up=up)
+            monkeypatch.setattr(native, "_library", library)
+            assert (compiled is None) == (reference is None)
+            if compiled is None or reference is None:
+                continue
+            planes += 1
+            np.testing.assert_array_equal(compiled.plane.normal, reference.plane.normal)
+            assert compiled.plane.offset == reference.plane.offset
+            np.testing.assert_array_equal(compiled.plane.origin, reference.plane.origin)
+            np.testing.assert_array_equal(compiled.plane.hull, reference.plane.hull)
+            np.testing.assert_array_equal(compiled.things, reference.things)
+    assert planes >= 8  # most scenes have a table: the comparison covered the whole fit
+
+
+def test_the_workspace_kernels_refuse_inconsistent_arrays() -> None:
+    from model import native
+
+    if not native.available():
+        pytest.skip("this install has no compiled kernels")
+    depth = np.full((20, 30), 0.5, np.float32)
+    rays = np.zeros(30, np.float32), np.zeros(20, np.float32)
+    with pytest.raises(ValueError, match="ray_x"):
+        native.plane_band(depth, rays[1], rays[1], np.array([0, 0, 1.0]), -0.5, 0.01)
+    with pytest.raises(ValueError, match="triplets"):
+        native.plane_ransac(depth, *rays, 100, np.zeros((5, 2), np.int64), None, 0.8, 0.01, 1, 8)
+    with pytest.raises(ValueError, match="bad argument"):  # more sample points than valid pixels
+        native.plane_ransac(depth, *rays, 700, np.zeros((5, 3), np.int64), None, 0.8, 0.01, 1, 8)
+    with pytest.raises(ValueError, match="bad argument"):  # a triplet index past the sample
+        native.plane_ransac(depth, *rays, 100, np.full((5, 3), 100, np.int64), None, 0.8, 0.01, 1, 8)
+    labels = np.zeros((20, 30), np.int32)
+    labels[3, 3] = 5
+    with pytest.raises(ValueError, match="bad argument"):  # a label past the count
+        native.standing_labels(labels, depth, 2, 1.0, 1e-4, 2)
+    with pytest.raises(ValueError, match="bad argument"):  # the label covers 1 pixel, not 10
+        native.region_moments(labels, 5, depth, *rays, 10, 1)
