@@ -36,7 +36,8 @@ __all__ = [
     "network_input",
     "plane_band",
     "plane_ransac",
-    "region_features",
+    "propagate_regions",
+    "propose_regions",
     "region_moments",
     "sensor_box_counts",
     "standing_labels",
@@ -113,10 +114,11 @@ def _library() -> ctypes.CDLL | None:
     ]  # fmt: skip
     lib.e3g_cell_min_depth.restype = ctypes.c_int
     lib.e3g_cell_min_depth.argtypes = [_PTR, *[_I64] * 6, _PTR]  # depth (float32), b, h, w, stride, cells, out
-    lib.e3g_region_features.restype = ctypes.c_int
-    lib.e3g_region_features.argtypes = [
-        _PTR, *[_I64] * 4, *[_I64] * 3,  # input (float32), b, c, h, w, element strides of c, y, x
-        _PTR, _I64, _I64, _I64, _PTR,  # grid (float32), regions, cells, out channels, out (float32)
+    lib.e3g_propagate_regions.restype = ctypes.c_int
+    lib.e3g_propagate_regions.argtypes = [
+        _PTR, *[_I64] * 4, *[_I64] * 3,  # features (float32), b, c, h, w, element strides of c, y, x
+        _PTR, _I64, _I64,  # depth (float32), h, w
+        *[_PTR] * 6, _I64, _I64, _PTR,  # uv, z, cos, sin, radius (m), fx (float32), k, s, out (float32)
     ]  # fmt: skip
     lib.e3g_valid_depth.restype = ctypes.c_int
     lib.e3g_valid_depth.argtypes = [_PTR, *[_I64] * 4, _PTR]  # src (float32), h, w, strides y, x, out
@@ -140,6 +142,12 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_region_moments.argtypes = [
         _PTR, _I64, _I64, ctypes.c_int32, _PTR, _PTR, _PTR,  # labels (int32), h, w, label, depth, ray x, ray y
         _I64, _I64, _PTR, _PTR, _PTR,  # region pixels, sample, region (uint8), origin, scatter (float64, out)
+    ]  # fmt: skip
+    lib.e3g_propose_regions.restype = ctypes.c_int
+    lib.e3g_propose_regions.argtypes = [
+        *[_PTR] * 7,  # heat, surface, z, width, theta logits, theta tanh, intrinsics (float32)
+        *[_I64] * 7, _F32, _I64, _I64,  # b, hh, ww, bins, stride, h, w, threshold, k, n
+        *[_PTR] * 6,  # uv, z, heat, width, theta (float32), valid (uint8) (out)
     ]  # fmt: skip
     return lib
 
@@ -363,35 +371,49 @@ def network_input(
     return out
 
 
-def region_features(features: np.ndarray, grid: np.ndarray, out: np.ndarray) -> bool:
-    """Bilinear region samples (``grid_sample``'s values) into ``out[:, :C]``; False without the kernels.
+def propagate_regions(
+    features: np.ndarray,
+    depth: np.ndarray,
+    centers_uv: np.ndarray,
+    centers_z: np.ndarray,
+    cos_theta: np.ndarray,
+    sin_theta: np.ndarray,
+    radius_m: np.ndarray,
+    fx: np.ndarray,
+    grid_size: int,
+) -> np.ndarray | None:
+    """(B·K, C + 2, s·s) regional-head input of ``propagate_region_features``; None without the kernels.
 
     Args:
-        features: (B, C, H, W) float32 in NCHW or channels-last memory (each frame one block of C·H·W values).
-        grid: (B, R, S, 2) float32 sampling points (x, y) in [−1, 1]: S cells for each of R regions.
-        out: (B·R, C_out, S) float32, C_out ≥ C, C-contiguous: the first C channels are written.
+        features: (B, C, H/4, W/4) float32 in NCHW or channels-last memory (each frame one block of values).
+        depth: (B, H, W) float32 metres of the network input.
+        centers_uv: (B, K, 2), centers_z, cos_theta, sin_theta, radius_m: (B, K) float32 region centres (input
+            px), their depths (m), the cosine and sine of their angles and their radii (m).
+        fx: (B,) float32 focal lengths at the input's resolution.
+        grid_size: s.
     """
     lib = _library()
-    if lib is None or features.ndim != 4 or features.dtype != np.float32:
-        return False
-    b, c, h, w = features.shape
-    if grid.ndim != 4:
-        raise ValueError(f"grid must have shape (B, R, S, 2), got {grid.shape}")
-    points = _shaped(grid, (b, grid.shape[1], grid.shape[2], 2), "grid", np.float32)
-    regions, cells = points.shape[1], points.shape[2]
-    if out.dtype != np.float32 or not out.flags.c_contiguous or out.ndim != 3 or out.shape[0] != b * regions:
-        raise ValueError(f"out must be C-contiguous float32 of shape ({b * regions}, >= {c}, {cells})")
-    if out.shape[1] < c or out.shape[2] != cells:
-        raise ValueError(f"out must have shape ({b * regions}, >= {c}, {cells}), got {out.shape}")
+    if lib is None or features.ndim != 4 or features.dtype != np.float32 or depth.ndim != 3:
+        return None
+    b, c, fh, fw = features.shape
     # The C loop trusts that every frame is one block of C·H·W values in one of these two layouts.
     strides = tuple(step // features.itemsize for step in features.strides)
-    if strides not in ((c * h * w, h * w, w, 1), (c * h * w, 1, w * c, c)):
+    if strides not in ((c * fh * fw, fh * fw, fw, 1), (c * fh * fw, 1, fw * c, c)):
         raise ValueError(f"features strides {features.strides} are neither NCHW nor channels-last for {features.shape}")
-    status = lib.e3g_region_features(
-        _address(features), b, c, h, w, *strides[1:], _address(points), regions, cells, out.shape[1], _address(out)
-    )
-    _check(status, "e3g_region_features")
-    return True
+    h, w = depth.shape[1:]
+    image = _shaped(depth, (b, h, w), "depth", np.float32)
+    k = centers_z.shape[1] if centers_z.ndim == 2 else -1
+    uv = _shaped(centers_uv, (b, k, 2), "centers_uv", np.float32)
+    named = {"centers_z": centers_z, "cos_theta": cos_theta, "sin_theta": sin_theta, "radius_m": radius_m}
+    per_region = [_shaped(a, (b, k), name, np.float32) for name, a in named.items()]
+    focal = _shaped(fx, (b,), "fx", np.float32)
+    out = np.empty((b * k, c + 2, grid_size * grid_size), dtype=np.float32)
+    status = lib.e3g_propagate_regions(
+        _address(features), b, c, fh, fw, *strides[1:], _address(image), h, w, _address(uv),
+        *(_address(a) for a in per_region), _address(focal), k, grid_size, _address(out),
+    )  # fmt: skip
+    _check(status, "e3g_propagate_regions")
+    return out
 
 
 def cell_min_depth(depth: np.ndarray, stride: int, cells: tuple[int, int]) -> np.ndarray | None:
@@ -572,3 +594,55 @@ def region_moments(labels: np.ndarray, label: int, depth: np.ndarray, ray_x: np.
     )  # fmt: skip
     _check(status, "e3g_region_moments")
     return region, origin, scatter
+
+
+def propose_regions(
+    heat: np.ndarray,
+    surface: np.ndarray,
+    z: np.ndarray,
+    width: np.ndarray,
+    theta_logits: np.ndarray,
+    theta_tanh: np.ndarray,
+    intrinsics: np.ndarray,
+    stride: int,
+    image_size: tuple[int, int],
+    threshold: float,
+    k: int,
+    n: int,
+) -> dict[str, np.ndarray] | None:
+    """The regions of ``propose_region_centers`` from its elementwise maps, or None without the kernels.
+
+    Args:
+        heat, surface, z, width: (B, hh, ww) float32: location probability, nearest valid depth per cell (0 =
+            none), grasp-point depth and width fraction.
+        theta_logits, theta_tanh: (B, T, hh, ww) float32: θ-bin logits and the tanh of their offsets.
+        intrinsics: (B, 4) float32 fx, fy, cx, cy at the input's resolution.
+        stride: the cells' size in input pixels.
+        image_size: the input's (H, W).
+        threshold: the candidate threshold on ``heat``.
+        k: centres per frame.
+        n: θ candidates per centre (regions per centre).
+
+    Returns:
+        ``uv`` (B, n·K, 2), ``z``, ``heat``, ``width``, ``theta`` (B, n·K) float32 and ``valid`` (B, n·K) bool.
+    """
+    lib = _library()
+    if lib is None or heat.ndim != 3:
+        return None
+    b, hh, ww = heat.shape
+    maps = [_shaped(a, (b, hh, ww), name, np.float32) for a, name in ((heat, "heat"), (surface, "surface"),
+                                                                        (z, "z"), (width, "width"))]  # fmt: skip
+    bins = theta_logits.shape[1] if theta_logits.ndim == 4 else 0
+    angles = [_shaped(a, (b, bins, hh, ww), name, np.float32)
+              for a, name in ((theta_logits, "theta_logits"), (theta_tanh, "theta_tanh"))]  # fmt: skip
+    k_matrix = _shaped(intrinsics, (b, 4), "intrinsics", np.float32)
+    regions = n * k
+    out = {name: np.empty((b, regions), dtype=np.float32) for name in ("z", "heat", "width", "theta")}
+    uv = np.empty((b, regions, 2), dtype=np.float32)
+    valid = np.empty((b, regions), dtype=np.uint8)
+    status = lib.e3g_propose_regions(
+        *(_address(a) for a in (*maps, *angles, k_matrix)), b, hh, ww, bins, stride, *image_size, threshold, k, n,
+        _address(uv), *(_address(out[name]) for name in ("z", "heat", "width", "theta")), _address(valid),
+    )  # fmt: skip
+    _check(status, "e3g_propose_regions")
+    return {"uv": uv, **out, "valid": valid.view(np.bool_)}

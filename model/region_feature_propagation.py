@@ -67,6 +67,12 @@ def propose_region_centers(
     stride = cfg.head.head_stride
     heat = torch.sigmoid(dense["heatmap"])  # (B, 1, h, w)
     b, _, hh, ww = heat.shape
+    surface = _cell_depth(depth_m, stride, hh, ww)
+    z = (surface + torch.tanh(dense["depth_offset"][:, 0]) * DEPTH_OFFSET_SCALE).clamp(min=0.05)
+    n = max(1, min(cfg.region.theta_candidates, cfg.head.num_theta_bins))
+    compiled = _native_proposals(cfg, dense, heat, surface, z, intrinsics, depth_m.shape[-2:], k, n)
+    if compiled is not None:
+        return compiled
     peaks = heat == F.max_pool2d(heat, 3, stride=1, padding=1)
     # Depth at each cell centre pixel of the input (nearest sample; 0 = invalid).
     cell_v = (
@@ -75,14 +81,12 @@ def propose_region_centers(
     cell_u = (
         ((torch.arange(ww, device=heat.device) + 0.5) * stride - 0.5).round().long().clamp(0, depth_m.shape[-1] - 1)
     )
-    surface = _cell_depth(depth_m, stride, hh, ww)
     score = heat[:, 0]
     cand = peaks[:, 0] & (score > cfg.region.candidate_threshold) & (surface > 0)
     # Always keep at least the best few valid cells so a low-confidence frame still yields grasps.
     flat_score = torch.where(surface > 0, score, torch.full_like(score, -1.0)).flatten(1)
     top = flat_score.topk(min(k, flat_score.shape[1]), dim=1).indices
     cand = cand.flatten(1).scatter(1, top, flat_score.gather(1, top) > 0)
-    z = (surface + torch.tanh(dense["depth_offset"][:, 0]) * DEPTH_OFFSET_SCALE).clamp(min=0.05)
     vs, us = torch.meshgrid(cell_v.float(), cell_u.float(), indexing="ij")
     fx, fy, cx, cy = (intrinsics[:, i].view(-1, 1, 1) for i in range(4))
     xyz = torch.stack([(us - cx) / fx * z, (vs - cy) / fy * z, z], dim=-1).flatten(1, 2)
@@ -94,7 +98,6 @@ def propose_region_centers(
     t_offset = dense["theta_offset"].flatten(2).gather(2, idx[:, None].expand(-1, bins, -1))
     # The n most likely θ bins of each centre each become a region (θ is multi-modal at a point:
     # a box corner can be grasped across either pair of faces).
-    n = max(1, min(cfg.region.theta_candidates, bins))
     best = t_logits.topk(n, dim=1).indices  # (B, n, K)
     offset = torch.tanh(t_offset.gather(1, best)) * 0.5
     theta = ((best.float() + 0.5 + offset) * (math.pi / bins)) % math.pi
@@ -110,6 +113,47 @@ def propose_region_centers(
     out = {name: torch.cat([value] * n, dim=1) if n > 1 else value for name, value in fields.items()}
     out["theta"] = theta.flatten(1)
     return out
+
+
+def _native_proposals(
+    cfg: E3GNetConfig,
+    dense: dict[str, torch.Tensor],
+    heat: torch.Tensor,
+    surface: torch.Tensor,
+    z: torch.Tensor,
+    intrinsics: torch.Tensor,
+    image_size: tuple[int, int],
+    k: int,
+    n: int,
+) -> dict[str, torch.Tensor] | None:
+    """:func:`propose_region_centers`' result from the compiled loop, given the elementwise maps; or None.
+
+    torch computes the maps (sigmoid, tanh: its own transcendental functions), the kernel the rest (peaks,
+    the best cells, farthest point sampling, θ bins, gathers) with the torch code's float32 expressions:
+    the same regions, one call instead of ~40 small torch ops. CPU float32 outside tracing only.
+    """
+    maps = (heat, surface, z, intrinsics, *(dense[name] for name in ("width", "theta_logits", "theta_offset")))
+    if not all(t.device.type == "cpu" and t.dtype == torch.float32 for t in maps):
+        return None
+    if torch.jit.is_tracing() or not native.available():
+        return None
+    out = native.propose_regions(
+        heat[:, 0].contiguous().numpy(),
+        surface.contiguous().numpy(),
+        z.contiguous().numpy(),
+        torch.sigmoid(dense["width"][:, 0]).contiguous().numpy(),
+        dense["theta_logits"].contiguous().numpy(),
+        torch.tanh(dense["theta_offset"]).contiguous().numpy(),
+        intrinsics.contiguous().numpy(),
+        cfg.head.head_stride,
+        (int(image_size[0]), int(image_size[1])),
+        cfg.region.candidate_threshold,
+        k,
+        n,
+    )
+    if out is None:
+        return None
+    return {name: torch.from_numpy(value) for name, value in out.items()}
 
 
 def _cell_depth(depth_m: torch.Tensor, stride: int, hh: int, ww: int) -> torch.Tensor:
@@ -261,27 +305,45 @@ def sample_regions(
     return out.view(b, c, k, grid_size, grid_size).permute(0, 2, 1, 3, 4)
 
 
-def _native_region_features(features: torch.Tensor, grid: torch.Tensor, grid_size: int) -> torch.Tensor | None:
-    """(B·K, D + 2, s, s) with the D bilinear feature channels sampled by the compiled kernel, or None.
+def _native_propagation(
+    features: torch.Tensor,
+    depth_m: torch.Tensor,
+    centers_uv: torch.Tensor,
+    centers_z: torch.Tensor,
+    theta: torch.Tensor,
+    fx: torch.Tensor,
+    radius_m: torch.Tensor,
+    grid_size: int,
+) -> torch.Tensor | None:
+    """:func:`propagate_region_features` (align_corners off) in one compiled pass, or None.
 
-    The values of :func:`sample_regions` to float rounding (torch's kernel may fuse multiply-adds), written
-    straight into the regional head's input. Only for CPU float32 tensors that need no gradient, outside
-    tracing.
+    The grid, the depth's nearest samples and the geometry channels are the torch code's float32 expressions
+    (cos and sin from torch); the features are ``grid_sample``'s to float rounding (torch's kernel may fuse
+    multiply-adds, which can also move a nearest depth sample that lies within a rounding error of a pixel
+    edge). Only for CPU float32 tensors that need no gradient, outside tracing.
     """
-    tensors = (features, grid)
+    tensors = (features, depth_m, centers_uv, centers_z, theta, fx, radius_m)
     if not all(t.device.type == "cpu" and t.dtype == torch.float32 and not t.requires_grad for t in tensors):
         return None
     if features.dim() != 4 or torch.jit.is_tracing() or not native.available():
         return None
-    # Channels-last memory lets the kernel's channel loop vectorise: an NCHW map (onnxruntime's) is
-    # transposed first, which costs less than it saves (0.42 vs 0.19 ms for the sampling itself).
-    features = features.contiguous(memory_format=torch.channels_last)
     b, d = features.shape[:2]
-    k = grid.shape[1] // grid_size
-    out = torch.empty(b * k, d + 2, grid_size, grid_size)
-    cells = grid.reshape(b, k, grid_size * grid_size, 2).numpy()
-    filled = native.region_features(features.numpy(), cells, out.numpy().reshape(b * k, d + 2, -1))
-    return out if filled else None
+    if not (features.is_contiguous() or features.is_contiguous(memory_format=torch.channels_last)):
+        features = features.contiguous()  # the kernel reads NCHW (onnxruntime's) and channels-last (torch's)
+    out = native.propagate_regions(
+        features.numpy(),
+        depth_m[:, 0].contiguous().numpy(),
+        centers_uv.contiguous().numpy(),
+        centers_z.contiguous().numpy(),
+        torch.cos(theta).contiguous().numpy(),
+        torch.sin(theta).contiguous().numpy(),
+        radius_m.contiguous().numpy(),
+        fx.contiguous().numpy(),
+        grid_size,
+    )
+    if out is None:
+        return None
+    return torch.from_numpy(out).view(-1, d + 2, grid_size, grid_size)
 
 
 def propagate_region_features(
@@ -312,18 +374,15 @@ def propagate_region_features(
     """
     h, w = depth_m.shape[-2:]
     radius_m = config.region_radius * (scale if isinstance(scale, torch.Tensor) else torch.full_like(centers_z, scale))
+    if not config.align_corners:
+        regions = _native_propagation(features, depth_m, centers_uv, centers_z, theta, fx, radius_m, config.grid_size)
+        if regions is not None:
+            return regions
     radius_px = radius_m * fx.view(-1, 1) / centers_z.clamp(min=0.05)
     grid = region_grid(centers_uv, theta, radius_px, config.grid_size, (h, w))
     patch = sample_regions(depth_m, grid, config.grid_size, config.align_corners, mode="nearest")
     valid = (patch > 0).to(features.dtype)
     # Region-local geometry: depth relative to the centre, in units of the region radius.
     rel = ((patch - centers_z[..., None, None, None]) / radius_m[..., None, None, None]).clamp(-3, 3) * valid
-    if not config.align_corners:
-        regions = _native_region_features(features, grid, config.grid_size)
-        if regions is not None:
-            d = features.shape[1]
-            regions[:, d] = rel.flatten(0, 2)
-            regions[:, d + 1] = valid.flatten(0, 2)
-            return regions
     feats = sample_regions(features, grid, config.grid_size, config.align_corners)
     return torch.cat([feats, rel, valid], dim=2).flatten(0, 1)

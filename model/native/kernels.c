@@ -9,7 +9,9 @@
  *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
  *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
  *   e3g_cell_min_depth    <->  model.region_feature_propagation._cell_depth (nearest valid depth per cell)
- *   e3g_region_features   <->  torch.nn.functional.grid_sample (bilinear, zero padding, align_corners off)
+ *   e3g_propose_regions   <->  model.region_feature_propagation.propose_region_centers (after its sigmoid/tanh)
+ *   e3g_propagate_regions <->  model.region_feature_propagation.propagate_region_features (grid_sample's
+ *                               bilinear features, zero padding, align_corners off, and the geometry channels)
  *   e3g_valid_depth, e3g_plane_ransac, e3g_plane_band, e3g_above_plane, e3g_standing_labels,
  *   e3g_region_moments    <->  model.workspace's steps of workspace="auto"
  *
@@ -532,59 +534,6 @@ E3G_API int e3g_network_input(const float *rgb, int channels_last, const float *
 }
 
 /*
- * Region features as torch.nn.functional.grid_sample(input, grid, "bilinear", "zeros", align_corners=False)
- * samples them (model.region_feature_propagation.sample_regions), written region by region: x = (gx + 1) *
- * (w / 2) - 0.5, corner weights from floor(x), the four corners summed in the order nw, ne, sw, se, a corner
- * outside the map contributing zero. torch's vectorised kernel computes the same expressions but its
- * compiler may fuse them into FMA instructions, so values agree to float rounding (~1e-6 relative).
- * input: b frames of c channels, element strides stride_c, stride_y, stride_x within a frame of c*h*w
- * values (NCHW or channels-last); grid: (b, regions * cells, 2) (x, y), each region's cells in a row;
- * out: (b * regions, out_channels, cells): the first c channels are written, the others left alone.
- */
-E3G_API int e3g_region_features(const float *input, int64_t b, int64_t c, int64_t h, int64_t w, int64_t stride_c,
-                                int64_t stride_y, int64_t stride_x, const float *grid, int64_t regions,
-                                int64_t cells, int64_t out_channels, float *out) {
-    if (b < 0 || c < 0 || h < 1 || w < 1 || regions < 0 || cells < 0 || out_channels < c) return E3G_BAD_ARGUMENT;
-    const float half_w = (float)w / 2.0f, half_h = (float)h / 2.0f;
-    for (int64_t f = 0; f < b; f++) {
-        const float *map = input + f * c * h * w;
-        for (int64_t r = 0; r < regions; r++) {
-            const float *g = grid + (f * regions + r) * cells * 2;
-            float *region = out + (f * regions + r) * out_channels * cells;
-            for (int64_t p = 0; p < cells; p++) {
-                const float x = (g[2 * p] + 1.0f) * half_w - 0.5f;
-                const float y = (g[2 * p + 1] + 1.0f) * half_h - 0.5f;
-                const float x_west = floorf(x), y_north = floorf(y);
-                const float east_t = x - x_west, west_t = 1.0f - east_t;
-                const float south_t = y - y_north, north_t = 1.0f - south_t;
-                /* floor() of a coordinate far outside (or NaN) fits no index: none of its corners is inside */
-                const int near_x = x_west > -2.0f && x_west < (float)w, near_y = y_north > -2.0f && y_north < (float)h;
-                const int64_t x0 = near_x ? (int64_t)x_west : -2, y0 = near_y ? (int64_t)y_north : -2;
-                const int west = x0 >= 0 && x0 < w, east = x0 + 1 >= 0 && x0 + 1 < w;
-                const int north = y0 >= 0 && y0 < h, south = y0 + 1 >= 0 && y0 + 1 < h;
-                /* a corner outside reads the map's first value with weight 0: zero for finite features */
-                const float *nw = map + (north && west ? y0 * stride_y + x0 * stride_x : 0);
-                const float *ne = map + (north && east ? y0 * stride_y + (x0 + 1) * stride_x : 0);
-                const float *sw = map + (south && west ? (y0 + 1) * stride_y + x0 * stride_x : 0);
-                const float *se = map + (south && east ? (y0 + 1) * stride_y + (x0 + 1) * stride_x : 0);
-                const float w_nw = north && west ? north_t * west_t : 0.0f;
-                const float w_ne = north && east ? north_t * east_t : 0.0f;
-                const float w_sw = south && west ? south_t * west_t : 0.0f;
-                const float w_se = south && east ? south_t * east_t : 0.0f;
-                /* channels innermost: with channels-last memory (the caller's layout) the loop reads contiguous
-                 * values and vectorises */
-                float *dst = region + p;
-                for (int64_t ch = 0; ch < c; ch++) {
-                    const int64_t at = ch * stride_c;
-                    dst[ch * cells] = nw[at] * w_nw + ne[at] * w_ne + sw[at] * w_sw + se[at] * w_se;
-                }
-            }
-        }
-    }
-    return E3G_OK;
-}
-
-/*
  * The nearest valid depth of every stride x stride cell (model.region_feature_propagation._cell_depth): the
  * minimum of the pixels > 0 in rows [i * stride, (i + 1) * stride) and columns [j * stride, (j + 1) * stride),
  * clipped to the image, 0 where the cell has none (no arithmetic, so the same values as torch's min-pool).
@@ -597,12 +546,18 @@ E3G_API int e3g_cell_min_depth(const float *depth, int64_t b, int64_t h, int64_t
         const float *image = depth + f * h * w;
         float *cells = out + f * cells_y * cells_x;
         for (int64_t i = 0; i < cells_y * cells_x; i++) cells[i] = 3.402823466e+38f;
-        for (int64_t v = 0; v < h && v / stride < cells_y; v++) {
+        /* cell by cell along each pixel row: no division per pixel */
+        for (int64_t v = 0; v < h && v < cells_y * stride; v++) {
             float *row = cells + (v / stride) * cells_x;
             const float *pixels = image + v * w;
-            for (int64_t u = 0; u < w && u / stride < cells_x; u++) {
-                const float z = pixels[u];
-                if (z > 0.0f && z < row[u / stride]) row[u / stride] = z;
+            for (int64_t j = 0; j < cells_x && j * stride < w; j++) {
+                const int64_t end = (j + 1) * stride < w ? (j + 1) * stride : w;
+                float nearest = row[j];
+                for (int64_t u = j * stride; u < end; u++) {
+                    const float z = pixels[u] > 0.0f ? pixels[u] : 3.402823466e+38f; /* branch-free: minps */
+                    nearest = z < nearest ? z : nearest;
+                }
+                row[j] = nearest;
             }
         }
         /* FLT_MAX marks a cell without valid pixels (an infinite depth is not valid either: torch drops it) */
@@ -868,5 +823,231 @@ E3G_API int e3g_region_moments(const int32_t *labels, int64_t h, int64_t w, int3
             for (int k = 0; k < 3; k++) scatter[3 * r + k] += c[r] * c[k];
     }
     free(points);
+    return E3G_OK;
+}
+
+/* Candidate order of a top-k selection: higher score first, ties to the lower index. */
+typedef struct {
+    float score;
+    int64_t index;
+} scored_cell;
+
+static int by_score_desc(const void *pa, const void *pb) {
+    const scored_cell *a = pa, *b = pb;
+    if (a->score != b->score) return a->score > b->score ? -1 : 1;
+    return a->index < b->index ? -1 : (a->index > b->index);
+}
+
+/*
+ * Region centres of model.region_feature_propagation.propose_region_centers, after its elementwise maps (which
+ * torch computes: sigmoid, tanh). Per frame, on the (hh, ww) heatmap cells:
+ *   candidates: cells that are the maximum of their in-image 3x3 window (a NaN in it: not), heat > threshold and
+ *   surface > 0, plus the min(k, cells) best of heat where surface > 0 (score -1 elsewhere; ties to the lower
+ *   index) whose score is > 0; points: x = ((cell_u - cx) / fx) z, y = ((cell_v - cy) / fy) z; farthest point
+ *   sampling of k candidates from the best-scoring one (distances ((dx^2 + dy^2) + dz^2), ties to the earlier
+ *   candidate in raster order; with fewer than k the picks repeat; with none, cell 0).
+ * Each centre then yields n regions, one per its n best theta bins (ties to the lower bin); region j K + c holds
+ * centre c with its j-th bin.
+ * heat, surface, z, width: (b, hh, ww); theta_logits, theta_tanh: (b, bins, hh, ww); intrinsics: (b, 4) fx, fy,
+ * cx, cy at the input's resolution (h, w pixels; cells of stride pixels). Out, per frame and region: uv (2),
+ * z, heat, width, theta (((bin + 0.5) + tanh_offset * 0.5) * (pi / bins), modulo pi), valid (the centre is one
+ * of the frame's distinct candidates).
+ */
+E3G_API int e3g_propose_regions(const float *heat, const float *surface, const float *z, const float *width,
+                                const float *theta_logits, const float *theta_tanh, const float *intrinsics,
+                                int64_t b, int64_t hh, int64_t ww, int64_t bins, int64_t stride, int64_t h, int64_t w,
+                                float threshold, int64_t k, int64_t n, float *uv_out, float *z_out, float *heat_out,
+                                float *width_out, float *theta_out, uint8_t *valid_out) {
+    if (b < 0 || hh < 1 || ww < 1 || bins < 1 || stride < 1 || h < 1 || w < 1 || k < 1 || n < 1 || n > bins)
+        return E3G_BAD_ARGUMENT;
+    const int64_t cells = hh * ww;
+    scored_cell *order = malloc((size_t)cells * sizeof(scored_cell));
+    int64_t *member = malloc((size_t)cells * sizeof(int64_t)), *picks = malloc((size_t)k * sizeof(int64_t));
+    float *points = malloc((size_t)cells * 3 * sizeof(float)), *dist = malloc((size_t)cells * sizeof(float));
+    float *cell_u = malloc((size_t)ww * sizeof(float)), *cell_v = malloc((size_t)hh * sizeof(float));
+    uint8_t *candidate = malloc((size_t)cells);
+    int64_t *best_bins = malloc((size_t)n * sizeof(int64_t));
+    if (!order || !member || !picks || !points || !dist || !cell_u || !cell_v || !candidate || !best_bins) {
+        free(order), free(member), free(picks), free(points), free(dist), free(cell_u), free(cell_v), free(candidate);
+        free(best_bins);
+        return E3G_NO_MEMORY;
+    }
+    /* each cell's centre pixel: round-half-even((i + 0.5) * stride - 0.5), clamped into the image */
+    for (int64_t j = 0; j < ww; j++) {
+        float u = nearbyintf(((float)j + 0.5f) * (float)stride - 0.5f);
+        cell_u[j] = u < 0.0f ? 0.0f : (u > (float)(w - 1) ? (float)(w - 1) : u);
+    }
+    for (int64_t i = 0; i < hh; i++) {
+        float v = nearbyintf(((float)i + 0.5f) * (float)stride - 0.5f);
+        cell_v[i] = v < 0.0f ? 0.0f : (v > (float)(h - 1) ? (float)(h - 1) : v);
+    }
+    const int64_t top = k < cells ? k : cells;
+    const float bin_angle = (float)(3.14159265358979323846 / (double)bins), pi = (float)3.14159265358979323846;
+    for (int64_t f = 0; f < b; f++) {
+        const float *hf = heat + f * cells, *sf = surface + f * cells, *zf = z + f * cells;
+        const float fx = intrinsics[4 * f], fy = intrinsics[4 * f + 1], cx = intrinsics[4 * f + 2];
+        const float cy = intrinsics[4 * f + 3];
+        for (int64_t i = 0; i < hh; i++)
+            for (int64_t j = 0; j < ww; j++) {
+                const float x = hf[i * ww + j];
+                float window = -INFINITY;
+                int nan = 0;
+                for (int64_t di = i > 0 ? -1 : 0; di <= (i + 1 < hh ? 1 : 0); di++)
+                    for (int64_t dj = j > 0 ? -1 : 0; dj <= (j + 1 < ww ? 1 : 0); dj++) {
+                        const float y = hf[(i + di) * ww + j + dj];
+                        nan |= isnan(y);
+                        if (y > window) window = y;
+                    }
+                candidate[i * ww + j] = !nan && x == window && x > threshold && sf[i * ww + j] > 0.0f;
+            }
+        for (int64_t c = 0; c < cells; c++) order[c].score = sf[c] > 0.0f ? hf[c] : -1.0f, order[c].index = c;
+        qsort(order, (size_t)cells, sizeof(scored_cell), by_score_desc);
+        for (int64_t t = 0; t < top; t++) candidate[order[t].index] |= order[t].score > 0.0f;
+        int64_t m = 0;
+        for (int64_t c = 0; c < cells; c++) {
+            if (!candidate[c]) continue;
+            const float zc = zf[c];
+            points[3 * m] = (cell_u[c % ww] - cx) / fx * zc;
+            points[3 * m + 1] = (cell_v[c / ww] - cy) / fy * zc;
+            points[3 * m + 2] = zc;
+            member[m++] = c;
+        }
+        if (m == 0) {
+            for (int64_t i = 0; i < k; i++) picks[i] = 0;
+        } else {
+            int64_t current = 0;
+            for (int64_t j = 1; j < m; j++)
+                if (hf[member[j]] > hf[member[current]]) current = j;
+            for (int64_t j = 0; j < m; j++) dist[j] = 3.402823466e+38f;
+            for (int64_t i = 0; i < k; i++) {
+                picks[i] = member[current];
+                const float *p = points + 3 * current;
+                int64_t next = 0;
+                for (int64_t j = 0; j < m; j++) {
+                    const float dx = points[3 * j] - p[0], dy = points[3 * j + 1] - p[1], dz = points[3 * j + 2] - p[2];
+                    const float d = dx * dx + dy * dy + dz * dz;
+                    if (d < dist[j]) dist[j] = d;
+                    if (dist[j] > dist[next]) next = j;
+                }
+                current = next;
+            }
+        }
+        for (int64_t c = 0; c < k; c++) {
+            const int64_t cell = picks[c];
+            /* the n best bins of this centre: a selection, ties to the lower bin */
+            for (int64_t j = 0; j < n; j++) {
+                int64_t pick = -1;
+                for (int64_t t = 0; t < bins; t++) {
+                    int taken = 0;
+                    for (int64_t q = 0; q < j; q++) taken |= best_bins[q] == t;
+                    if (taken) continue;
+                    const float logit = theta_logits[(f * bins + t) * cells + cell];
+                    if (pick < 0 || logit > theta_logits[(f * bins + pick) * cells + cell]) pick = t;
+                }
+                best_bins[j] = pick;
+                const int64_t r = f * n * k + j * k + c;
+                const float offset = theta_tanh[(f * bins + pick) * cells + cell] * 0.5f;
+                theta_out[r] = fmodf(((float)pick + 0.5f + offset) * bin_angle, pi);
+                uv_out[2 * r] = cell_u[cell % ww], uv_out[2 * r + 1] = cell_v[cell / ww];
+                z_out[r] = zf[cell], heat_out[r] = hf[cell], width_out[r] = width[f * cells + cell];
+                valid_out[r] = c < m;
+            }
+        }
+    }
+    free(order), free(member), free(picks), free(points), free(dist), free(cell_u), free(cell_v), free(candidate);
+    free(best_bins);
+    return E3G_OK;
+}
+
+/*
+ * Region Feature Propagation (model.region_feature_propagation.propagate_region_features) in one pass, for
+ * align_corners off. Per frame f and region r: radius_px = (radius_m fx) / max(z, 0.05); the s x s grid of
+ * region_grid (steps ((i + 0.5) / s) 2 - 1; u = cu + radius_px ((a cos) - (c sin)), v = cv + radius_px ((a sin)
+ * + (c cos)); gx = ((u + 0.5) / w) 2 - 1, likewise gy) with cos and sin of theta from the caller; the first c
+ * output channels are grid_sample's bilinear features (e3g_region_features' expressions), then the depth's
+ * nearest sample d (round half to even; 0 outside) as ((d - z) / radius_m) clamped to [-3, 3] where d > 0 (else
+ * 0), then the validity d > 0. features: (b, c, fh, fw) with element strides stride_c, stride_y, stride_x within
+ * each frame's block of c fh fw values; depth: (b, h, w); centers_uv: (b, k, 2); z, cos_t, sin_t, radius_m:
+ * (b, k); fx: (b,); out: (b k, c + 2, s s).
+ */
+E3G_API int e3g_propagate_regions(const float *features, int64_t b, int64_t c, int64_t fh, int64_t fw,
+                                  int64_t stride_c, int64_t stride_y, int64_t stride_x, const float *depth, int64_t h,
+                                  int64_t w, const float *centers_uv, const float *centers_z, const float *cos_t,
+                                  const float *sin_t, const float *radius_m, const float *fx, int64_t k, int64_t s,
+                                  float *out) {
+    if (b < 0 || c < 1 || fh < 1 || fw < 1 || h < 1 || w < 1 || k < 0 || s < 1) return E3G_BAD_ARGUMENT;
+    const int64_t cells = s * s, out_channels = c + 2;
+    float *steps = malloc((size_t)s * sizeof(float)), *tile = malloc((size_t)(cells * c) * sizeof(float));
+    float *grid = malloc((size_t)cells * 2 * sizeof(float));
+    float *map = stride_c == 1 ? NULL : malloc((size_t)(c * fh * fw) * sizeof(float));
+    if (!steps || !tile || !grid || (stride_c != 1 && !map)) {
+        free(steps), free(tile), free(grid), free(map);
+        return E3G_NO_MEMORY;
+    }
+    for (int64_t i = 0; i < s; i++) steps[i] = ((float)i + 0.5f) / (float)s * 2.0f - 1.0f;
+    const float half_w = (float)fw / 2.0f, half_h = (float)fh / 2.0f;
+    const float depth_half_w = (float)w / 2.0f, depth_half_h = (float)h / 2.0f;
+    for (int64_t f = 0; f < b; f++) {
+        /* channels-last features, so each corner's channels are contiguous (a copy unless they already are) */
+        const float *frame = features + f * c * fh * fw, *hwc = frame;
+        if (map != NULL) {
+            for (int64_t y = 0; y < fh; y++)
+                for (int64_t x = 0; x < fw; x++) {
+                    const float *src = frame + y * stride_y + x * stride_x;
+                    float *dst = map + (y * fw + x) * c;
+                    for (int64_t ch = 0; ch < c; ch++) dst[ch] = src[ch * stride_c];
+                }
+            hwc = map;
+        }
+        const float *depth_f = depth + f * h * w;
+        for (int64_t r = 0; r < k; r++) {
+            const int64_t fr = f * k + r;
+            const float z = centers_z[fr], cu = centers_uv[2 * fr], cv = centers_uv[2 * fr + 1];
+            const float cs = cos_t[fr], sn = sin_t[fr], rm = radius_m[fr];
+            const float radius = rm * fx[f] / (z > 0.05f ? z : 0.05f);
+            float *region = out + fr * out_channels * cells;
+            for (int64_t row = 0; row < s; row++)
+                for (int64_t col = 0; col < s; col++) {
+                    const float a = steps[col], cc = steps[row];
+                    const float u = cu + radius * (a * cs - cc * sn), v = cv + radius * (a * sn + cc * cs);
+                    grid[2 * (row * s + col)] = (u + 0.5f) / (float)w * 2.0f - 1.0f;
+                    grid[2 * (row * s + col) + 1] = (v + 0.5f) / (float)h * 2.0f - 1.0f;
+                }
+            for (int64_t p = 0; p < cells; p++) {
+                /* the depth's nearest sample and the two geometry channels */
+                const float dx = nearbyintf((grid[2 * p] + 1.0f) * depth_half_w - 0.5f);
+                const float dy = nearbyintf((grid[2 * p + 1] + 1.0f) * depth_half_h - 0.5f);
+                float d = 0.0f;
+                if (dx >= 0.0f && dx < (float)w && dy >= 0.0f && dy < (float)h) d = depth_f[(int64_t)dy * w + (int64_t)dx];
+                const float valid = d > 0.0f ? 1.0f : 0.0f;
+                float rel = (d - z) / rm;
+                rel = rel < -3.0f ? -3.0f : (rel > 3.0f ? 3.0f : rel);
+                region[c * cells + p] = rel * valid;
+                region[(c + 1) * cells + p] = valid;
+                /* the bilinear features, into a (cells, c) tile */
+                const float x = (grid[2 * p] + 1.0f) * half_w - 0.5f, y = (grid[2 * p + 1] + 1.0f) * half_h - 0.5f;
+                const float x_west = floorf(x), y_north = floorf(y);
+                const float east_t = x - x_west, west_t = 1.0f - east_t;
+                const float south_t = y - y_north, north_t = 1.0f - south_t;
+                const int near_x = x_west > -2.0f && x_west < (float)fw, near_y = y_north > -2.0f && y_north < (float)fh;
+                const int64_t x0 = near_x ? (int64_t)x_west : -2, y0 = near_y ? (int64_t)y_north : -2;
+                const int west = x0 >= 0 && x0 < fw, east = x0 + 1 >= 0 && x0 + 1 < fw;
+                const int north = y0 >= 0 && y0 < fh, south = y0 + 1 >= 0 && y0 + 1 < fh;
+                const float *nw = hwc + (north && west ? (y0 * fw + x0) * c : 0);
+                const float *ne = hwc + (north && east ? (y0 * fw + x0 + 1) * c : 0);
+                const float *sw = hwc + (south && west ? ((y0 + 1) * fw + x0) * c : 0);
+                const float *se = hwc + (south && east ? ((y0 + 1) * fw + x0 + 1) * c : 0);
+                const float w_nw = north && west ? north_t * west_t : 0.0f;
+                const float w_ne = north && east ? north_t * east_t : 0.0f;
+                const float w_sw = south && west ? south_t * west_t : 0.0f;
+                const float w_se = south && east ? south_t * east_t : 0.0f;
+                /* channels innermost: the corners' channels are contiguous, the writes one cells-stride apart */
+                float *dst = region + p;
+                for (int64_t ch = 0; ch < c; ch++)
+                    dst[ch * cells] = nw[ch] * w_nw + ne[ch] * w_ne + sw[ch] * w_sw + se[ch] * w_se;
+            }
+        }
+    }
+    free(steps), free(tile), free(grid), free(map);
     return E3G_OK;
 }

@@ -124,24 +124,27 @@ def test_region_features_match_grid_sample(monkeypatch: pytest.MonkeyPatch) -> N
             patch.setattr(native, "_library", lambda: None)
             reference = rfp.propagate_region_features(features, depth, uv, z, theta, fx, config)
         assert compiled.shape == reference.shape == (b * k, d + 2, config.grid_size, config.grid_size)
-        # The geometry channels are torch's own; the features agree to float rounding (torch's kernel may
-        # fuse multiply-adds).
-        assert torch.equal(compiled[:, d:], reference[:, d:])
-        torch.testing.assert_close(compiled, reference, rtol=1e-5, atol=5e-5)
+        # The features agree to float rounding (torch's kernel may fuse multiply-adds); so do the geometry
+        # channels, but for a nearest depth sample that such a rounding moves across a pixel edge (rare).
+        torch.testing.assert_close(compiled[:, :d], reference[:, :d], rtol=1e-5, atol=5e-5)
+        moved = (compiled[:, d + 1] != reference[:, d + 1]) | ~torch.isclose(compiled[:, d], reference[:, d])
+        assert moved.float().mean() <= 1e-3
 
 
-def test_region_features_refuse_arrays_of_the_wrong_shape() -> None:
+def test_region_propagation_refuses_arrays_of_the_wrong_shape() -> None:
     features = np.zeros((1, 4, 6, 6), np.float32)
-    grid = np.zeros((1, 2, 9, 2), np.float32)
-    assert native.region_features(features, grid, np.empty((2, 6, 9), np.float32))
-    assert native.region_features(features.transpose(0, 2, 3, 1).copy().transpose(0, 3, 1, 2), grid,
-                                  np.empty((2, 6, 9), np.float32))  # channels-last memory  # fmt: skip
-    with pytest.raises(ValueError, match="out"):
-        native.region_features(features, grid, np.empty((2, 3, 9), np.float32))  # fewer channels than the map
-    with pytest.raises(ValueError, match="grid"):
-        native.region_features(features, grid[0], np.empty((2, 6, 9), np.float32))
+    depth = np.ones((1, 24, 24), np.float32)
+    centres = (np.full((1, 2, 2), 10.0, np.float32), *(np.full((1, 2), v, np.float32) for v in (0.5, 1.0, 0.0, 0.05)))
+    fx = np.full(1, 20.0, np.float32)
+    assert native.propagate_regions(features, depth, *centres, fx, 3).shape == (2, 6, 9)
+    channels_last = features.transpose(0, 2, 3, 1).copy().transpose(0, 3, 1, 2)
+    assert native.propagate_regions(channels_last, depth, *centres, fx, 3).shape == (2, 6, 9)
+    with pytest.raises(ValueError, match="centers_uv"):
+        native.propagate_regions(features, depth, centres[0][:, :1], *centres[1:], fx, 3)
+    with pytest.raises(ValueError, match="fx"):
+        native.propagate_regions(features, depth, *centres, np.full(2, 20.0, np.float32), 3)
     with pytest.raises(ValueError, match="strides"):  # a view whose frames are not one block: the C would overrun
-        native.region_features(np.zeros((1, 4, 6, 12), np.float32)[..., ::2], grid, np.empty((2, 6, 9), np.float32))
+        native.propagate_regions(np.zeros((1, 4, 6, 12), np.float32)[..., ::2], depth, *centres, fx, 3)
 
 
 def test_cell_min_depth_equals_torch_min_pool(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -168,3 +171,40 @@ def test_cell_min_depth_equals_torch_min_pool(monkeypatch: pytest.MonkeyPatch) -
             reference = rfp._cell_depth(tensor, stride, hh, ww)
         assert compiled.shape == reference.shape == (b, hh, ww)
         assert torch.equal(compiled, reference), trial
+
+
+@pytest.mark.parametrize("theta_candidates", [1, 2])
+def test_compiled_region_proposals_equal_torch(monkeypatch: pytest.MonkeyPatch, theta_candidates: int) -> None:
+    """The same centres, depths, angles and flags as the torch code, bit for bit, on flat, peaky and empty maps."""
+    import dataclasses
+
+    import torch
+
+    from model.region_feature_propagation import propose_region_centers
+
+    if not native.available():
+        pytest.skip("this install has no compiled kernels")
+    gen = torch.Generator().manual_seed(theta_candidates)
+    base = E3GNetConfig().with_input_size(160, 96)
+    config = dataclasses.replace(base, region=dataclasses.replace(base.region, theta_candidates=theta_candidates))
+    h, w, hh, ww = 96, 160, 12, 20
+    for trial in range(6):
+        b = 1 + trial % 3
+        scale = (0.1, 3.0, 30.0, 0.0, 3.0, 3.0)[trial]  # 0: a flat heatmap, every cell a peak
+        channels = {"heatmap": 1, "theta_logits": 6, "theta_offset": 6, "width": 1, "depth_offset": 1}
+        dense = {name: torch.randn(b, c, hh, ww, generator=gen) for name, c in channels.items()}
+        dense["heatmap"] = dense["heatmap"] * scale
+        depth = 0.4 + 0.5 * torch.rand(b, 1, h, w, generator=gen)
+        if trial % 2:
+            depth[:, :, : h // 3] = 0.0  # cells without depth are never centres
+        if trial == 5:
+            depth[:] = 0.0  # no valid cell at all
+        k_matrix = torch.tensor([[0.9 * w, 0.9 * w, w / 2, h / 2]] * b)
+        for k in (8, 48, 500):  # 500 > the 240 cells
+            compiled = propose_region_centers(config, dense, depth, k_matrix, k)
+            with monkeypatch.context() as patch:
+                patch.setattr(native, "_library", lambda: None)
+                reference = propose_region_centers(config, dense, depth, k_matrix, k)
+            assert compiled.keys() == reference.keys()
+            for name, value in reference.items():
+                assert compiled[name].dtype == value.dtype and torch.equal(compiled[name], value), (trial, k, name)
