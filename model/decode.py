@@ -71,32 +71,33 @@ def decode_grasps(
     m = min(anchors_per_region or rcfg.anchors_per_region, prob.shape[-1])
     top_prob, top_idx = prob.topk(m, dim=-1)  # (B, K, M)
     refine = outputs["refine"].float().gather(2, top_idx[..., None].expand(-1, -1, -1, 5))  # (B, K, M, 5)
-    theta_step = math.pi / config.head.num_theta_bins
-    width = torch.sigmoid(refine[..., 0]) * config.gripper.max_width + config.gripper.width_margin
-    dtheta = torch.tanh(refine[..., 1]) * (theta_step / 2)
-    offset = torch.tanh(refine[..., 2:5]) * rcfg.max_offset
-    uv, z = outputs["center_uv"].float(), outputs["center_z"].float()
-    fx, fy, cx, cy = (intrinsics[:, i].view(-1, 1) for i in range(4))
-    centre = torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], dim=-1)  # (B, K, 3)
+    # torch computes the transcendental functions; the float32 arithmetic after them runs in numpy, which
+    # rounds each elementwise operation as torch does (the same values) at a fraction of its per-op cost.
+    width_prob = torch.sigmoid(refine[..., 0]).cpu().numpy()
+    turns = torch.tanh(refine[..., 1:5]).cpu().numpy()  # dθ, then the three offset coordinates
+    top_prob_np = top_prob.cpu().numpy()
+    f32 = np.float32
+    width = width_prob * f32(config.gripper.max_width) + f32(config.gripper.width_margin)
+    dtheta = turns[..., 0] * f32(math.pi / config.head.num_theta_bins / 2)
+    offset = turns[..., 1:4] * f32(rcfg.max_offset)
+    uv, z = outputs["center_uv"].float().cpu().numpy(), outputs["center_z"].float().cpu().numpy()
+    k = intrinsics.float().cpu().numpy()
+    fx, fy, cx, cy = (k[:, i, None] for i in range(4))
+    centre = np.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], axis=-1)  # (B, K, 3)
     jaw_line = centre[:, :, None, :] + offset  # where the fingers close
-    theta = outputs["center_theta"].float()[..., None] + dtheta
-    heat = outputs["center_heat"].float()[..., None].clamp(0, 1)
-    score = torch.sqrt(top_prob * heat)
-    valid = outputs["center_valid"][..., None].expand_as(score)
+    theta = outputs["center_theta"].float().cpu().numpy()[..., None] + dtheta
+    heat = np.clip(outputs["center_heat"].float().cpu().numpy()[..., None], f32(0), f32(1))
+    score = np.sqrt(top_prob_np * heat)
     # All frames at once: flatten (B, K, M) → rows, keep the valid ones, split per frame at the end.
-    keep = valid.reshape(valid.shape[0], -1).cpu().numpy()
+    keep = np.broadcast_to(outputs["center_valid"].cpu().numpy()[..., None], score.shape).reshape(score.shape[0], -1)
     counts = keep.sum(axis=1)
     keep_flat = keep.reshape(-1)
     idx = top_idx.reshape(-1).cpu().numpy()[keep_flat]
-    rot = angles_to_rotation(
-        theta.reshape(-1).cpu().double().numpy()[keep_flat],
-        gammas[idx].astype(np.float64),
-        betas[idx].astype(np.float64),
-    )
+    rot = angles_to_rotation(theta.reshape(-1)[keep_flat], gammas[idx], betas[idx])
     # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
-    position = jaw_line.reshape(-1, 3).cpu().double().numpy()[keep_flat] - config.gripper.grasp_depth * rot[:, :, 0]
-    scores = score.reshape(-1).cpu().double().numpy()[keep_flat]
-    widths = width.reshape(-1).cpu().double().numpy()[keep_flat]
+    position = jaw_line.reshape(-1, 3)[keep_flat].astype(np.float64) - config.gripper.grasp_depth * rot[:, :, 0]
+    scores = score.reshape(-1)[keep_flat].astype(np.float64)
+    widths = width.reshape(-1)[keep_flat].astype(np.float64)
     bounds = np.cumsum(counts)[:-1]
     return [
         Grasps(

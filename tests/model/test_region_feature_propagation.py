@@ -33,7 +33,8 @@ def _decode_per_frame(outputs: dict[str, torch.Tensor], intrinsics: torch.Tensor
     centre = torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], dim=-1)
     jaw_line = centre[:, :, None, :] + offset
     theta = outputs["center_theta"].float()[..., None] + dtheta
-    score = torch.sqrt(top_prob * outputs["center_heat"].float()[..., None].clamp(0, 1))
+    # numpy's square root, as decode_grasps takes it (correctly rounded; torch's vectorised one may not be)
+    score = torch.from_numpy(np.sqrt((top_prob * outputs["center_heat"].float()[..., None].clamp(0, 1)).numpy()))
     valid = outputs["center_valid"][..., None].expand_as(score)
     g_all, b_all = torch.from_numpy(gammas), torch.from_numpy(betas)
     results = []
