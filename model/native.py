@@ -32,6 +32,7 @@ __all__ = [
     "depth_cloud",
     "farthest_points",
     "grasp_collision_counts",
+    "grasp_nms_keep",
     "library_path",
     "network_input",
     "plane_band",
@@ -149,6 +150,8 @@ def _library() -> ctypes.CDLL | None:
         *[_I64] * 7, _F32, _I64, _I64,  # b, hh, ww, bins, stride, h, w, threshold, k, n
         *[_PTR] * 6,  # uv, z, heat, width, theta (float32), valid (uint8) (out)
     ]  # fmt: skip
+    lib.e3g_grasp_nms.restype = ctypes.c_int
+    lib.e3g_grasp_nms.argtypes = [_PTR, _PTR, _I64, _F64, _F64, _PTR]  # translations, rotations, n, distance, cos, keep
     return lib
 
 
@@ -646,3 +649,21 @@ def propose_regions(
     )  # fmt: skip
     _check(status, "e3g_propose_regions")
     return {"uv": uv, **out, "valid": valid.view(np.bool_)}
+
+
+def grasp_nms_keep(translations: np.ndarray, rotations: np.ndarray, distance: float, cos_angle: float
+                   ) -> np.ndarray | None:  # fmt: skip
+    """(N,) bool: greedy NMS of grasps given best first (``model.postprocess.grasp_nms``); None without kernels.
+
+    Args:
+        translations: (N, 3) float64; rotations: (N, 3, 3) float64, in rank order.
+        distance: translation threshold (m); cos_angle: the cosine of the rotation threshold.
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    t = _shaped(translations, (len(translations), 3), "translations")
+    r = _shaped(rotations, (len(t), 3, 3), "rotations")
+    keep = np.empty(len(t), dtype=np.uint8)
+    _check(lib.e3g_grasp_nms(_address(t), _address(r), len(t), distance, cos_angle, _address(keep)), "e3g_grasp_nms")
+    return keep.view(np.bool_)

@@ -37,10 +37,12 @@ WIDTH_SLACK = 0.01
 def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
     """Greedy grasp NMS: keep the best, drop neighbours closer than both thresholds.
 
-    Rotation distance is flip-aware (R and R·diag(1, −1, −1) are the same two-finger grasp). Vectorised:
-    the rotation traces come from two small matrix products, and the greedy pass is a fixed-point
-    iteration (grasp i is kept iff no kept better grasp suppresses it) that needs as many matrix-vector
-    rounds as the longest suppression chain, not one Python step per grasp.
+    Rotation distance is flip-aware (R and R·diag(1, −1, −1) are the same two-finger grasp): the rotation
+    traces are sums of the columns' dot products, each written out over the rows (not a matrix product, whose
+    summation order the BLAS picks). The compiled loop of :mod:`model.native` walks the greedy pass grasp by
+    grasp with the same float64 expressions; this numpy twin runs it as a fixed-point iteration (grasp i is
+    kept iff no kept better grasp suppresses it) that needs as many matrix-vector rounds as the longest
+    suppression chain. Both keep the same grasps.
 
     Args:
         grasps: candidates, any order.
@@ -55,17 +57,27 @@ def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
         return np.zeros(0, dtype=np.int64)
     order = np.argsort(-grasps.scores, kind="stable")
     t = grasps.translations[order]
+    r = np.asarray(grasps.rotations, dtype=np.float64)[order]
+    cos_angle = float(np.cos(np.deg2rad(angle_deg)))
+    keep = native.grasp_nms_keep(t, r, distance, cos_angle)
+    if keep is not None:
+        return order[keep]
     # The pairwise distances as np.linalg.norm(t[:, None] − t[None], axis=−1) computes them (squares summed
     # left to right, then the root), without its (N, N, 3) intermediates.
     dx, dy, dz = (t[:, k, None] - t[None, :, k] for k in range(3))
     close = np.sqrt(dx * dx + dy * dy + dz * dz) < distance
-    r = np.asarray(grasps.rotations, dtype=np.float64)[order]
+
     # trace(Raᵀ Rb) = Σ_j col_j(Ra) · col_j(Rb); the finger flip negates columns 1 and 2.
-    cols = [np.ascontiguousarray(r[:, :, j]) for j in range(3)]
-    first = cols[0] @ cols[0].T
-    rest = cols[1] @ cols[1].T + cols[2] @ cols[2].T
+    def dots(j: int) -> np.ndarray:  # [a, b]: column j of Ra · column j of Rb, rows summed in order
+        return (
+            r[None, :, 0, j] * r[:, None, 0, j]
+            + r[None, :, 1, j] * r[:, None, 1, j]
+            + r[None, :, 2, j] * r[:, None, 2, j]
+        )
+
+    first, rest = dots(0), dots(1) + dots(2)
     # angle < θ  ⇔  (trace − 1) / 2 > cos θ, with the flip taking the larger trace.
-    similar = (np.maximum(first + rest, first - rest) - 1.0) / 2.0 > np.cos(np.deg2rad(angle_deg))
+    similar = (np.maximum(first + rest, first - rest) - 1.0) / 2.0 > cos_angle
     suppress = np.triu(close & similar, k=1).astype(np.float32)  # [j, i]: better j suppresses i
     keep = np.ones(n, dtype=bool)
     for _ in range(n):

@@ -1051,3 +1051,33 @@ E3G_API int e3g_propagate_regions(const float *features, int64_t b, int64_t c, i
     free(steps), free(tile), free(grid), free(map);
     return E3G_OK;
 }
+
+/*
+ * Greedy grasp NMS of model.postprocess.grasp_nms on grasps already in rank order (best first): grasp i is kept
+ * unless a kept better grasp j < i lies within `distance` (sqrt((dx^2 + dy^2) + dz^2), d = t_i - t_j) and within
+ * the angle (((max(first + rest, first - rest) - 1) / 2) > cos_angle, first = the dot product of the two
+ * rotations' first columns, rest = their second columns' plus their third columns', each dot summed over
+ * rows 0, 1, 2 in order: the flip-aware trace of Ra^T Rb). translations: (n, 3); rotations: (n, 3, 3) row-major;
+ * keep: (n,) 1 or 0.
+ */
+E3G_API int e3g_grasp_nms(const double *translations, const double *rotations, int64_t n, double distance,
+                          double cos_angle, uint8_t *keep) {
+    if (n < 0) return E3G_BAD_ARGUMENT;
+    for (int64_t i = 0; i < n; i++) {
+        const double *ti = translations + 3 * i, *ri = rotations + 9 * i;
+        int kept = 1;
+        for (int64_t j = 0; j < i && kept; j++) {
+            if (!keep[j]) continue;
+            const double *tj = translations + 3 * j, *rj = rotations + 9 * j;
+            const double dx = ti[0] - tj[0], dy = ti[1] - tj[1], dz = ti[2] - tj[2];
+            if (!(sqrt(dx * dx + dy * dy + dz * dz) < distance)) continue;
+            double col[3];
+            for (int c = 0; c < 3; c++) col[c] = rj[c] * ri[c] + rj[3 + c] * ri[3 + c] + rj[6 + c] * ri[6 + c];
+            const double first = col[0], rest = col[1] + col[2];
+            const double trace = first + rest > first - rest ? first + rest : first - rest;
+            if ((trace - 1.0) / 2.0 > cos_angle) kept = 0;
+        }
+        keep[i] = (uint8_t)kept;
+    }
+    return E3G_OK;
+}

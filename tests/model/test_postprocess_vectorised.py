@@ -188,8 +188,18 @@ def test_batched_collisions_handle_axis_aligned_and_degenerate_input() -> None:
     _assert_same(np.full((5, 3), np.nan), grasps, SERVICE_GRIPPER)
 
 
+@pytest.fixture(params=["compiled", "numpy"])
+def nms_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """grasp_nms with the compiled greedy loop (where this install has it), then with its numpy twin."""
+    if request.param == "numpy":
+        monkeypatch.setattr(native, "_library", lambda: None)
+    elif not native.available():
+        pytest.skip("this install has no compiled kernels")
+    return str(request.param)
+
+
 @pytest.mark.parametrize("name", FRAMES)
-def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str) -> None:
+def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str, nms_path: str) -> None:
     candidates = _recorded(name)
     for distance, angle in ((0.03, 30.0), (0.01, 10.0), (0.1, 60.0)):
         np.testing.assert_array_equal(
@@ -197,7 +207,7 @@ def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str) -> Non
         )
 
 
-def test_vectorised_nms_equals_the_loop_on_chains() -> None:
+def test_vectorised_nms_equals_the_loop_on_chains(nms_path: str) -> None:
     """Long suppression chains (each grasp suppresses the next) need several fixed-point rounds."""
     rng = np.random.default_rng(3)
     n = 60
