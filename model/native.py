@@ -40,7 +40,7 @@ __all__ = [
     "propagate_regions",
     "propose_regions",
     "region_moments",
-    "sensor_box_counts",
+    "sensor_grasp_counts",
     "standing_labels",
     "valid_depth",
 ]
@@ -51,7 +51,7 @@ __all__ = [
 _PTR, _I64, _F64, _F32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_float
 # e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
 _TOO_LARGE = 3
-# Depth dtypes e3g_sensor_box_counts reads, by its dtype code.
+# Depth dtypes e3g_sensor_grasp_counts reads, by its dtype code.
 _DEPTH_CODES = {np.dtype(np.uint16): 0, np.dtype(np.float32): 1, np.dtype(np.float64): 2}
 
 
@@ -101,13 +101,6 @@ def _library() -> ctypes.CDLL | None:
     ]  # fmt: skip
     lib.e3g_area_downsample_u8.restype = ctypes.c_int
     lib.e3g_area_downsample_u8.argtypes = [_PTR, _I64, _I64, _I64, _I64, _PTR]
-    lib.e3g_sensor_box_counts.restype = ctypes.c_int
-    lib.e3g_sensor_box_counts.argtypes = [
-        _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 5,  # depth, dtype, h, w, scale, fx, fy, cx, cy
-        _I64, *[_PTR] * 5,  # boxes; window u0, v0, columns, rows, stride (int64)
-        *[_PTR] * 6,  # z near, z far (raw units), rotations, translations, low, high (float64)
-        _PTR,  # counts (float64, out)
-    ]  # fmt: skip
     lib.e3g_network_input.restype = ctypes.c_int
     lib.e3g_network_input.argtypes = [
         _PTR, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, channels last, depth, median, intrinsics (float32)
@@ -152,6 +145,11 @@ def _library() -> ctypes.CDLL | None:
     ]  # fmt: skip
     lib.e3g_grasp_nms.restype = ctypes.c_int
     lib.e3g_grasp_nms.argtypes = [_PTR, _PTR, _I64, _F64, _F64, _PTR]  # translations, rotations, n, distance, cos, keep
+    lib.e3g_sensor_grasp_counts.restype = ctypes.c_int
+    lib.e3g_sensor_grasp_counts.argtypes = [
+        _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 7,  # depth, dtype, h, w, scale, fx, fy, cx, cy, min/max depth
+        *[_PTR] * 4, _I64, *[_F64] * 5, _PTR,  # rotations, translations, widths, depths, n, geometry, side, counts
+    ]  # fmt: skip
     return lib
 
 
@@ -295,49 +293,41 @@ def grasp_collision_counts(
     return between, colliding
 
 
-def sensor_box_counts(
+def sensor_grasp_counts(
     depth: np.ndarray,
     depth_scale: float,
     intrinsics: tuple[float, float, float, float],
-    windows: tuple[np.ndarray, ...],
-    depth_range: tuple[np.ndarray, np.ndarray],
+    depth_range: tuple[float, float],
     rotations: np.ndarray,
     translations: np.ndarray,
-    low: np.ndarray,
-    high: np.ndarray,
+    widths: np.ndarray,
+    depths: np.ndarray,
+    geometry: tuple[float, float, float, float],
+    max_side: float,
 ) -> np.ndarray | None:
-    """(B,) weighted count of the depth pixels inside each box, or None without the kernels or for this dtype.
+    """(N, 3) weighted sensor pixels inside each grasp's fingers and palm, or None (no kernels, other dtype).
 
     Args:
-        depth: (H, W) raw depth, uint16, float32 or float64.
-        depth_scale: metres per raw unit.
-        intrinsics: fx, fy, cx, cy of ``depth``.
-        windows: per box, first column, first row, columns, rows and stride of its pixel window.
-        depth_range: per box, the nearest and farthest raw depth a pixel inside it can have.
-        rotations, translations: (B, 3, 3), (B, 3) the boxes' grasp poses.
-        low, high: (B, 3) the boxes in their grasps' frames.
+        depth: (H, W) raw depth, uint16, float32 or float64; depth_scale: metres per raw unit.
+        intrinsics: fx, fy, cx, cy of ``depth``; depth_range: the valid metres (min, max).
+        rotations, translations, widths, depths: the N grasps.
+        geometry: the gripper's height, finger width, palm depth and palm thickness (m).
+        max_side: windows wider or taller than this many pixels are strided.
     """
     lib = _library()
     code = _DEPTH_CODES.get(depth.dtype)
     if lib is None or code is None or depth.ndim != 2:
         return None
     image = np.ascontiguousarray(depth)
-    b = len(low)
-    counts = np.zeros(b, dtype=np.float64)
-    names = ("u0", "v0", "cols", "rows", "stride")
-    u0, v0, cols, rows, stride = (
-        _shaped(part, (b,), name, np.int64) for part, name in zip(windows, names, strict=True)
-    )
-    arrays = (
-        u0, v0, cols, rows, stride, _shaped(depth_range[0], (b,), "z_near"), _shaped(depth_range[1], (b,), "z_far"),
-        _shaped(rotations, (b, 3, 3), "rotations"), _shaped(translations, (b, 3), "translations"),
-        _shaped(low, (b, 3), "low"), _shaped(high, (b, 3), "high"), counts,
+    n = len(translations)
+    arrays = (_shaped(rotations, (n, 3, 3), "rotations"), _shaped(translations, (n, 3), "translations"),
+              _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"))  # fmt: skip
+    counts = np.zeros((n, 3), dtype=np.float64)
+    status = lib.e3g_sensor_grasp_counts(
+        _address(image), code, *image.shape, float(depth_scale), *map(float, intrinsics), *map(float, depth_range),
+        *(_address(a) for a in arrays), n, *map(float, geometry), float(max_side), _address(counts),
     )  # fmt: skip
-    status = lib.e3g_sensor_box_counts(
-        _address(image), code, image.shape[0], image.shape[1], float(depth_scale), *map(float, intrinsics),
-        b, *(_address(a) for a in arrays),
-    )  # fmt: skip
-    _check(status, "e3g_sensor_box_counts")
+    _check(status, "e3g_sensor_grasp_counts")
     return counts
 
 

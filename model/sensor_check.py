@@ -149,6 +149,21 @@ def sensor_collisions(
     if n == 0:
         return np.zeros(0, dtype=bool)
     k = sensor.intrinsics
+    if use_native:  # the boxes, their windows and the pixel counts in one compiled call (the same counts)
+        weighted = native.sensor_grasp_counts(
+            sensor.depth,
+            sensor.depth_scale,
+            (k.fx, k.fy, k.cx, k.cy),
+            (sensor.min_depth, sensor.max_depth),
+            grasps.rotations,
+            grasps.translations,
+            grasps.widths,
+            grasps.depths,
+            (geometry.height, geometry.finger_width, geometry.palm_depth, geometry.palm_thickness),
+            MAX_WINDOW_SIDE_PX,
+        )
+        if weighted is not None:
+            return (weighted @ _FINGERS_AND_PALM > MAX_COLLIDING_POINTS).any(axis=1)
     owner, low, high = _part_boxes(grasps, geometry)
     rotations = np.take(np.asarray(grasps.rotations, dtype=np.float64), owner, axis=0)
     translations = np.take(np.asarray(grasps.translations, dtype=np.float64), owner, axis=0)
@@ -158,20 +173,6 @@ def sensor_collisions(
     # drops most, on a strided view of the window (no copy); the few survivors are tested exactly below.
     z_near = np.maximum(corners[:, :, 2].min(axis=1) - 1e-6, sensor.min_depth) / sensor.depth_scale
     z_far = np.minimum(corners[:, :, 2].max(axis=1) + 1e-6, sensor.max_depth) / sensor.depth_scale
-    if use_native:
-        weighted = native.sensor_box_counts(
-            sensor.depth,
-            sensor.depth_scale,
-            (k.fx, k.fy, k.cx, k.cy),
-            (u0, v0, cols, rows, stride),
-            (z_near, z_far),
-            rotations,
-            translations,
-            low,
-            high,
-        )
-        if weighted is not None:
-            return (weighted.reshape(n, 3) @ _FINGERS_AND_PALM > MAX_COLLIDING_POINTS).any(axis=1)
     hits: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for b in np.flatnonzero(cols * rows):  # at most 3 × SENSOR_CHECK_TOP boxes per round
         s = int(stride[b])

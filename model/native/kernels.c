@@ -6,7 +6,7 @@
  * whole-array passes. The numpy twins stay the reference and the fallback:
  *
  *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
- *   e3g_sensor_box_counts <->  model.sensor_check.sensor_collisions (boxes against depth pixels)
+ *   e3g_sensor_grasp_counts <-> model.sensor_check.sensor_collisions (gripper boxes against depth pixels)
  *   e3g_network_input     <->  model.preprocess.build_input (the 6-channel network input)
  *   e3g_cell_min_depth    <->  model.region_feature_propagation._cell_depth (nearest valid depth per cell)
  *   e3g_propose_regions   <->  model.region_feature_propagation.propose_region_centers (after its sigmoid/tanh)
@@ -309,7 +309,7 @@ static inline double depth_at(const void *depth, int dtype, int64_t index) {
  * keeps raw depths in [z_near[i], z_far[i]], back-projects them and tests low[i] < R_i^T (p - t_i) < high[i]
  * (strictly, on all three axes); each pixel inside counts stride[i]^2.
  */
-E3G_API int e3g_sensor_box_counts(const void *depth, int dtype, int64_t h, int64_t w, double scale, double fx,
+static int sensor_box_counts(const void *depth, int dtype, int64_t h, int64_t w, double scale, double fx,
                                   double fy, double cx, double cy, int64_t b, const int64_t *u0, const int64_t *v0,
                                   const int64_t *cols, const int64_t *rows, const int64_t *stride,
                                   const double *z_near, const double *z_far, const double *rotations,
@@ -343,6 +343,80 @@ E3G_API int e3g_sensor_box_counts(const void *depth, int dtype, int64_t h, int64
         counts[i] = inside;
     }
     return E3G_OK;
+}
+
+/*
+ * The sensor re-check of n grasps in one call (model.sensor_check.sensor_collisions): each grasp's three solid
+ * parts as boxes in its frame (_part_boxes: left finger, right finger, palm), their camera-frame corners
+ * (_corners: each coordinate ((R0 l0 + R1 l1) + R2 l2) + t), pixel windows (_windows: floor/ceil of the
+ * projected corners, clipped to the image, strided to at most max_side pixels a side; a box reaching behind
+ * the camera reads the whole image) and raw depth ranges, then sensor_box_counts. counts: (n, 3).
+ */
+E3G_API int e3g_sensor_grasp_counts(const void *depth, int dtype, int64_t h, int64_t w, double scale, double fx,
+                                    double fy, double cx, double cy, double min_depth, double max_depth,
+                                    const double *rotations, const double *translations, const double *widths,
+                                    const double *depths, int64_t n, double height, double finger_width,
+                                    double palm_depth, double palm_thickness, double max_side, double *counts) {
+    if (n < 0 || h < 0 || w < 0 || !(max_side >= 1.0)) return E3G_BAD_ARGUMENT;
+    if (n == 0) return E3G_OK;
+    const int64_t b = 3 * n;
+    int64_t *windows = malloc((size_t)b * 5 * sizeof(int64_t));
+    double *boxes = malloc((size_t)b * (2 + 6 + 9 + 3) * sizeof(double));
+    if (!windows || !boxes) {
+        free(windows), free(boxes);
+        return E3G_NO_MEMORY;
+    }
+    int64_t *u0 = windows, *v0 = u0 + b, *cols = v0 + b, *rows = cols + b, *stride = rows + b;
+    double *z_near = boxes, *z_far = z_near + b, *low = z_far + b, *high = low + 3 * b;
+    double *box_rotations = high + 3 * b, *box_translations = box_rotations + 9 * b;
+    const double x_palm = -palm_depth, half_h = height / 2.0;
+    for (int64_t g = 0; g < n; g++) {
+        const double half_w = widths[g] / 2.0, outer = half_w + finger_width, x_front = depths[g];
+        const double part_low[9] = {x_palm, -outer, -half_h, x_palm, half_w, -half_h, x_palm - palm_thickness, -outer, -half_h};
+        const double part_high[9] = {x_front, -half_w, half_h, x_front, outer, half_h, x_palm, outer, half_h};
+        const double *r = rotations + 9 * g, *t = translations + 3 * g;
+        for (int part = 0; part < 3; part++) {
+            const int64_t i = 3 * g + part;
+            const double *lo = part_low + 3 * part, *hi = part_high + 3 * part;
+            memcpy(low + 3 * i, lo, 3 * sizeof(double));
+            memcpy(high + 3 * i, hi, 3 * sizeof(double));
+            memcpy(box_rotations + 9 * i, r, 9 * sizeof(double));
+            memcpy(box_translations + 3 * i, t, 3 * sizeof(double));
+            double u_min = INFINITY, u_max = -INFINITY, v_min = INFINITY, v_max = -INFINITY;
+            double z_min = INFINITY, z_max = -INFINITY;
+            int in_front = 1;
+            for (int corner = 0; corner < 8; corner++) {
+                const double l[3] = {corner & 4 ? hi[0] : lo[0], corner & 2 ? hi[1] : lo[1], corner & 1 ? hi[2] : lo[2]};
+                double p[3];
+                for (int a = 0; a < 3; a++) p[a] = r[3 * a] * l[0] + r[3 * a + 1] * l[1] + r[3 * a + 2] * l[2] + t[a];
+                const double safe_z = p[2] > 1e-6 ? p[2] : 1.0;
+                const double u = fx * p[0] / safe_z + cx, v = fy * p[1] / safe_z + cy;
+                in_front = in_front && p[2] > 1e-6;
+                if (u < u_min) u_min = u;
+                if (u > u_max) u_max = u;
+                if (v < v_min) v_min = v;
+                if (v > v_max) v_max = v;
+                if (p[2] < z_min) z_min = p[2];
+                if (p[2] > z_max) z_max = p[2];
+            }
+            const double fw = (double)w, fh = (double)h;
+            double a0 = in_front ? floor(u_min) : 0.0, a1 = in_front ? ceil(u_max) + 1.0 : fw;
+            double b0 = in_front ? floor(v_min) : 0.0, b1 = in_front ? ceil(v_max) + 1.0 : fh;
+            a0 = a0 < 0.0 ? 0.0 : (a0 > fw ? fw : a0), a1 = a1 < 0.0 ? 0.0 : (a1 > fw ? fw : a1);
+            b0 = b0 < 0.0 ? 0.0 : (b0 > fh ? fh : b0), b1 = b1 < 0.0 ? 0.0 : (b1 > fh ? fh : b1);
+            const double span = a1 - a0 > b1 - b0 ? a1 - a0 : b1 - b0;
+            const double step = ceil(span / max_side) > 1.0 ? ceil(span / max_side) : 1.0;
+            u0[i] = (int64_t)a0, v0[i] = (int64_t)b0, stride[i] = (int64_t)step;
+            cols[i] = (int64_t)ceil((a1 - a0) / (double)stride[i]), rows[i] = (int64_t)ceil((b1 - b0) / (double)stride[i]);
+            const double near = z_min - 1e-6 > min_depth ? z_min - 1e-6 : min_depth;
+            const double far = z_max + 1e-6 < max_depth ? z_max + 1e-6 : max_depth;
+            z_near[i] = near / scale, z_far[i] = far / scale;
+        }
+    }
+    const int status = sensor_box_counts(depth, dtype, h, w, scale, fx, fy, cx, cy, b, u0, v0, cols, rows, stride,
+                                             z_near, z_far, box_rotations, box_translations, low, high, counts);
+    free(windows), free(boxes);
+    return status;
 }
 
 /*

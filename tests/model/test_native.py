@@ -57,12 +57,11 @@ def test_the_kernel_wrappers_refuse_arrays_of_the_wrong_length() -> None:
     with pytest.raises(ValueError, match="translations"):
         native.grasp_collision_counts(cloud, low, high - low, 0.005, good[0], good[1][:1], *good[2:], geometry)
     depth = np.full((40, 60), 500, np.uint16)
-    windows = tuple(np.array(v) for v in ([0, 10], [0, 5], [20, 20], [10, 10], [1, 1]))
-    boxes = (np.tile(np.eye(3), (2, 1, 1)), np.full((2, 3), 0.5), np.full((2, 3), -0.01), np.full((2, 3), 0.01))
-    ranges = (np.full(2, 400.0), np.full(2, 600.0))
-    assert native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), windows, ranges, *boxes) is not None
-    with pytest.raises(ValueError, match="stride"):
-        native.sensor_box_counts(depth, 0.001, (50.0, 50.0, 30.0, 20.0), (*windows[:4], np.array([1])), ranges, *boxes)
+    poses = (np.tile(np.eye(3), (2, 1, 1)), np.full((2, 3), 0.5), np.full(2, 0.05), np.full(2, 0.02))
+    args = (0.001, (50.0, 50.0, 30.0, 20.0), (0.1, 2.0))
+    assert native.sensor_grasp_counts(depth, *args, *poses, (0.02, 0.01, 0.02, 0.01), 160).shape == (2, 3)
+    with pytest.raises(ValueError, match="widths"):
+        native.sensor_grasp_counts(depth, *args, *poses[:2], np.full(3, 0.05), poses[3], (0.02, 0.01, 0.02, 0.01), 160)
 
 
 def test_network_input_equals_torch_build_input(monkeypatch: pytest.MonkeyPatch) -> None:

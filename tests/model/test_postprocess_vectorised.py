@@ -198,8 +198,9 @@ def nms_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) ->
     return str(request.param)
 
 
+@pytest.mark.usefixtures("nms_path")
 @pytest.mark.parametrize("name", FRAMES)
-def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str, nms_path: str) -> None:
+def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str) -> None:
     candidates = _recorded(name)
     for distance, angle in ((0.03, 30.0), (0.01, 10.0), (0.1, 60.0)):
         np.testing.assert_array_equal(
@@ -207,7 +208,8 @@ def test_vectorised_nms_equals_the_loop_on_recorded_candidates(name: str, nms_pa
         )
 
 
-def test_vectorised_nms_equals_the_loop_on_chains(nms_path: str) -> None:
+@pytest.mark.usefixtures("nms_path")
+def test_vectorised_nms_equals_the_loop_on_chains() -> None:
     """Long suppression chains (each grasp suppresses the next) need several fixed-point rounds."""
     rng = np.random.default_rng(3)
     n = 60
