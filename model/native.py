@@ -34,8 +34,10 @@ __all__ = [
     "grasp_collision_counts",
     "grasp_nms_keep",
     "library_path",
+    "metric_depth",
     "network_input",
     "plane_band",
+    "positive_median",
     "plane_ransac",
     "propagate_regions",
     "propose_regions",
@@ -150,6 +152,12 @@ def _library() -> ctypes.CDLL | None:
         _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 7,  # depth, dtype, h, w, scale, fx, fy, cx, cy, min/max depth
         *[_PTR] * 4, _I64, *[_F64] * 5, _PTR,  # rotations, translations, widths, depths, n, geometry, side, counts
     ]  # fmt: skip
+    lib.e3g_metric_depth.restype = ctypes.c_int
+    lib.e3g_metric_depth.argtypes = [
+        _PTR, ctypes.c_int, *[_I64] * 4, *[_F32] * 3, _PTR, _PTR,  # raw, dtype, h, w, strides, scale, range, out
+    ]  # fmt: skip
+    lib.e3g_positive_median.restype = ctypes.c_int64
+    lib.e3g_positive_median.argtypes = [_PTR, _I64, _PTR]  # values (float32), n, out
     return lib
 
 
@@ -329,6 +337,55 @@ def sensor_grasp_counts(
     )  # fmt: skip
     _check(status, "e3g_sensor_grasp_counts")
     return counts
+
+
+# Raw depth dtypes e3g_metric_depth reads, by its dtype code.
+_RAW_DEPTH_CODES = {
+    np.dtype(t): code for code, t in enumerate((np.uint16, np.float32, np.float64, np.uint32, np.int32))
+}
+
+
+def metric_depth(raw: np.ndarray, scale: float, min_depth: float, max_depth: float
+                 ) -> tuple[np.ndarray, int, int] | None:  # fmt: skip
+    """(float32 metres, pixels > 0, pixels in range) of a raw depth view, or None (no kernels, other dtype).
+
+    ``(float32)raw · float32(scale)``, 0 where not finite or outside [min_depth, max_depth] (float32 bounds).
+
+    Args:
+        raw: (H, W) raw depth, any strides (a strided view is read in place).
+        scale: metres per raw unit.
+        min_depth, max_depth: the working range (m).
+    """
+    lib = _library()
+    code = _RAW_DEPTH_CODES.get(raw.dtype)
+    if lib is None or code is None or raw.ndim != 2 or any(step % raw.itemsize for step in raw.strides):
+        return None
+    h, w = raw.shape
+    out = np.empty((h, w), dtype=np.float32)
+    counts = np.zeros(2, dtype=np.int64)
+    stride_y, stride_x = (step // raw.itemsize for step in raw.strides)
+    status = lib.e3g_metric_depth(
+        raw.__array_interface__["data"][0], code, h, w, stride_y, stride_x, np.float32(scale), np.float32(min_depth),
+        np.float32(max_depth), _address(out), _address(counts),
+    )  # fmt: skip
+    _check(status, "e3g_metric_depth")
+    return out, int(counts[0]), int(counts[1])
+
+
+def positive_median(values: np.ndarray) -> tuple[float, int] | None:
+    """(lower median of the values > 0, their count) of a float32 array, or None without the kernels.
+
+    The ((n − 1) // 2)-th smallest value, the one ``torch.median`` and ``np.partition`` pick; 0.0 when n = 0.
+    """
+    lib = _library()
+    if lib is None or values.dtype != np.float32:
+        return None
+    flat = np.ascontiguousarray(values).reshape(-1)
+    out = np.zeros(1, dtype=np.float32)
+    count = lib.e3g_positive_median(_address(flat), len(flat), _address(out))
+    if count < 0:
+        raise MemoryError("e3g_positive_median: out of memory")
+    return float(out[0]), int(count)
 
 
 def network_input(

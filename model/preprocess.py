@@ -149,25 +149,21 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
             step = None
     else:
         rgb_n, depth_n = rgb, depth
-    depth_m = depth_n.astype(np.float32) * np.float32(depth_scale)
-    depth_m[~np.isfinite(depth_m)] = 0.0
-    nonzero = depth_m > 0
-    valid = (depth_m >= config.min_depth) & (depth_m <= config.max_depth)
+    depth_m, n_nonzero, n_valid = _metric_depth(depth_n, depth_scale, config)
     warnings: list[str] = []
-    if not valid.any():
-        if nonzero.any():
-            med = float(np.median(depth_m[nonzero]))
+    if n_valid == 0:
+        if n_nonzero:
+            metres = depth_n.astype(np.float32) * np.float32(depth_scale)
+            med = float(np.median(metres[np.isfinite(metres) & (metres > 0)]))
             raise InputError(
                 "depth",
                 f"no pixels within [{config.min_depth}, {config.max_depth}] m (median {med:.4g} m): check depth_scale",
             )
         raise InputError("depth", "no valid depth pixels (all zero or NaN)")
-    depth_m[~valid] = 0.0
-    fraction = float(valid.mean())
+    fraction = n_valid / depth_m.size
     if fraction < 0.05:
         warnings.append(f"only {fraction:.1%} of depth pixels are valid")
-    n_nonzero = int(nonzero.sum())
-    if n_nonzero and (n_nonzero - int(valid.sum())) > 0.5 * n_nonzero:
+    if n_nonzero and (n_nonzero - n_valid) > 0.5 * n_nonzero:
         warnings.append("over half of the non-zero depth pixels are outside the working range: check depth_scale")
     # Collision cloud from the caller's depth: ~320 px wide whatever the network size (3 mm spacing at
     # 0.5 m for a D435), so thin parts are not missed when the network runs at low resolution.
@@ -175,8 +171,7 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     if step == stride:  # the same pixels, scaled and range-checked alike: the same array (a 320x180 network)
         cloud = depth_m
     else:
-        cloud = depth[::stride, ::stride].astype(np.float32) * np.float32(depth_scale)
-        cloud[~np.isfinite(cloud) | (cloud < config.min_depth) | (cloud > config.max_depth)] = 0.0
+        cloud = _metric_depth(depth[::stride, ::stride], depth_scale, config)[0]
     cloud_k = CameraIntrinsics(
         intrinsics.fx / stride, intrinsics.fy / stride, intrinsics.cx / stride, intrinsics.cy / stride
     )
@@ -193,17 +188,36 @@ def prepare_frame(frame: CheckedFrame | FrameRequest, config: InputConfig) -> Pr
     )
 
 
+def _metric_depth(raw: np.ndarray, depth_scale: float, config: InputConfig) -> tuple[np.ndarray, int, int]:
+    """(float32 metres, pixels > 0, pixels in range) of a raw depth view: ``raw · scale``, 0 where not finite
+    or outside the working range. One compiled pass where this install has it (the same values), else numpy.
+    """
+    compiled = native.metric_depth(raw, depth_scale, config.min_depth, config.max_depth)
+    if compiled is not None:
+        return compiled
+    depth_m = raw.astype(np.float32) * np.float32(depth_scale)
+    depth_m[~np.isfinite(depth_m)] = 0.0
+    n_nonzero = int(np.count_nonzero(depth_m > 0))
+    valid = (depth_m >= np.float32(config.min_depth)) & (depth_m <= np.float32(config.max_depth))
+    depth_m[~valid] = 0.0
+    return depth_m, n_nonzero, int(np.count_nonzero(valid))
+
+
 def valid_depth_median(depth_m: torch.Tensor) -> torch.Tensor:
     """(B, ...) metres → (B,) median of each frame's valid (> 0) depths, 0 for a frame without any.
 
     The lower median, as ``torch.median``: the ((n − 1) // 2)-th smallest value. On the CPU it is picked
-    by ``np.partition`` on a zero-copy view (the same element, about 4x cheaper than torch's boolean
-    indexing and sort at 320×180); elsewhere by ``torch.median``.
+    by the compiled radix selection of :mod:`model.native` or else ``np.partition`` on a zero-copy view (the
+    same element, cheaper than torch's boolean indexing and sort); elsewhere by ``torch.median``.
     """
     medians = []
     for f in depth_m.flatten(1):
         if f.device.type == "cpu" and not f.requires_grad:
             values = f.numpy()
+            compiled = native.positive_median(values)  # the same element, by radix selection
+            if compiled is not None:
+                medians.append(f.new_tensor(compiled[0]))
+                continue
             positive = values[values > 0]
             if len(positive) == 0:
                 medians.append(f.new_tensor(0.0))

@@ -1155,3 +1155,78 @@ E3G_API int e3g_grasp_nms(const double *translations, const double *rotations, i
     }
     return E3G_OK;
 }
+
+/* Raw depth element `index` of a dtype code (0 uint16, 1 float32, 2 float64, 3 uint32, 4 int32) as numpy's
+ * astype(float32) rounds it. */
+static inline float raw_as_float(const void *raw, int dtype, int64_t index) {
+    switch (dtype) {
+        case 0: return (float)((const uint16_t *)raw)[index];
+        case 1: return ((const float *)raw)[index];
+        case 2: return (float)((const double *)raw)[index];
+        case 3: return (float)((const uint32_t *)raw)[index];
+        default: return (float)((const int32_t *)raw)[index];
+    }
+}
+
+/*
+ * Metric depth as model.preprocess.prepare_frame computes it: (float32)raw * scale, 0 where that is not finite
+ * or outside [min_depth, max_depth]. raw: (h, w) of dtype code `dtype` with element strides stride_y, stride_x;
+ * out: (h, w); counts: [0] the pixels > 0 before the range check, [1] the pixels in range.
+ */
+E3G_API int e3g_metric_depth(const void *raw, int dtype, int64_t h, int64_t w, int64_t stride_y, int64_t stride_x,
+                             float scale, float min_depth, float max_depth, float *out, int64_t *counts) {
+    if (dtype < 0 || dtype > 4 || h < 0 || w < 0) return E3G_BAD_ARGUMENT;
+    int64_t nonzero = 0, valid = 0;
+    for (int64_t v = 0; v < h; v++)
+        for (int64_t u = 0; u < w; u++) {
+            float z = raw_as_float(raw, dtype, v * stride_y + u * stride_x) * scale;
+            if (!isfinite(z)) z = 0.0f;
+            nonzero += z > 0.0f;
+            const int in_range = z >= min_depth && z <= max_depth;
+            valid += in_range;
+            out[v * w + u] = in_range ? z : 0.0f;
+        }
+    counts[0] = nonzero, counts[1] = valid;
+    return E3G_OK;
+}
+
+/*
+ * The lower median of the values > 0 (the ((n - 1) / 2)-th smallest, as torch.median and np.partition pick it)
+ * by radix selection on their bit patterns, which order positive floats as their values do: linear time, any
+ * number of equal values. out: the median, 0 when no value is > 0; returns the count of values > 0 (-1: out of
+ * memory).
+ */
+E3G_API int64_t e3g_positive_median(const float *values, int64_t n, float *out) {
+    *out = 0.0f;
+    if (n <= 0) return 0;
+    uint32_t *keys = malloc((size_t)n * sizeof(uint32_t));
+    if (keys == NULL) return -1;
+    int64_t m = 0;
+    for (int64_t i = 0; i < n; i++)
+        if (values[i] > 0.0f) memcpy(keys + m++, values + i, sizeof(uint32_t));
+    if (m == 0) {
+        free(keys);
+        return 0;
+    }
+    int64_t rank = (m - 1) / 2, count = m;
+    uint32_t prefix = 0;
+    /* bits 20-30, 9-19, 0-8 (bit 31, the sign, is 0): each round keeps the bucket that holds the rank */
+    static const int shifts[3] = {20, 9, 0}, widths[3] = {11, 11, 9};
+    int64_t histogram[2048];
+    for (int round = 0; round < 3; round++) {
+        const int shift = shifts[round];
+        const uint32_t mask = (1u << widths[round]) - 1u;
+        memset(histogram, 0, sizeof(histogram));
+        for (int64_t i = 0; i < count; i++) histogram[(keys[i] >> shift) & mask]++;
+        uint32_t bucket = 0;
+        while (rank >= histogram[bucket]) rank -= histogram[bucket++];
+        prefix |= bucket << shift;
+        int64_t kept = 0;
+        for (int64_t i = 0; i < count; i++)
+            if (((keys[i] >> shift) & mask) == bucket) keys[kept++] = keys[i];
+        count = kept;
+    }
+    memcpy(out, &prefix, sizeof(float));
+    free(keys);
+    return m;
+}

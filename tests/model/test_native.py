@@ -207,3 +207,40 @@ def test_compiled_region_proposals_equal_torch(monkeypatch: pytest.MonkeyPatch, 
             assert compiled.keys() == reference.keys()
             for name, value in reference.items():
                 assert compiled[name].dtype == value.dtype and torch.equal(compiled[name], value), (trial, k, name)
+
+
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32, np.float64, np.uint32, np.int32])
+def test_compiled_metric_depth_equals_numpy(monkeypatch: pytest.MonkeyPatch, dtype: type) -> None:
+    """prepare_frame's depth, collision cloud and warnings are the same with the compiled pass, for every dtype."""
+    rng = np.random.default_rng(5)
+    h, w = 360, 640
+    config = E3GNetConfig().with_input_size(320, 180).input
+    if np.issubdtype(dtype, np.floating):
+        depth = rng.uniform(0.0, 4.0, (h, w)).astype(dtype)
+        depth[rng.random((h, w)) < 0.1] = np.nan
+        depth[rng.random((h, w)) < 0.02] = np.inf
+        depth[rng.random((h, w)) < 0.02] = np.float32(0.35)  # float32(0.35) < 0.35: the bounds are float32
+        depth[rng.random((h, w)) < 0.02] = np.float32(config.max_depth)
+        scale = 1.0
+    else:
+        depth = rng.integers(0, 3500, (h, w)).astype(dtype)
+        scale = 0.001
+    depth[rng.random((h, w)) < 0.05] = 0
+    frame = FrameRequest(rng.integers(0, 256, (h, w, 3), dtype=np.uint8), depth, {"fx": 500.0, "fy": 500.0,
+                         "cx": 320.0, "cy": 180.0}, scale)  # fmt: skip
+    compiled = prepare_frame(frame, config)
+    monkeypatch.setattr(native, "_library", lambda: None)
+    reference = prepare_frame(frame, config)
+    np.testing.assert_array_equal(compiled.depth_m, reference.depth_m)
+    np.testing.assert_array_equal(compiled.cloud_depth_m, reference.cloud_depth_m)
+    assert compiled.warnings == reference.warnings
+
+
+def test_positive_median_is_the_lower_median() -> None:
+    rng = np.random.default_rng(6)
+    for n in (1, 2, 3, 10, 1001, 57600):
+        for values in (rng.uniform(0, 2, n), np.ones(n), np.r_[np.zeros(n), -rng.random(n), rng.integers(1, 4, n) / 3]):
+            v = values.astype(np.float32)
+            positive = np.sort(v[v > 0])
+            assert native.positive_median(v) == (float(positive[(len(positive) - 1) // 2]), len(positive))
+    assert native.positive_median(np.zeros(5, np.float32)) == (0.0, 0)
