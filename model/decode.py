@@ -19,8 +19,9 @@ import numpy as np
 import torch
 from e3grasp_client.grasps import Grasps
 
+from model import native
 from model.config import E3GNetConfig
-from model.geometry import anchor_angles, angles_to_rotation
+from model.geometry import anchor_angles, rotation_from_trig
 
 
 def anchor_grid(config: E3GNetConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -42,6 +43,41 @@ def _gamma_mask(num_gamma: int, num_beta: int, gamma_limit_deg: float) -> torch.
     """(A,) bool: the anchors whose |γ| is within the limit."""
     gammas, _ = _anchor_grid(num_gamma, num_beta)
     return torch.from_numpy(np.abs(gammas) <= math.radians(gamma_limit_deg) + 1e-9)
+
+
+@functools.cache
+def _anchor_trig(num_gamma: int, num_beta: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """cos γ, sin γ, cos β, sin β of every anchor (numpy's, as angles_to_rotation takes them; computed once)."""
+    gammas, betas = _anchor_grid(num_gamma, num_beta)
+    return np.cos(gammas), np.sin(gammas), np.cos(betas), np.sin(betas)
+
+
+def _decode_numpy(regions: dict[str, np.ndarray], gammas: np.ndarray, betas: np.ndarray,
+                  gripper: tuple[float, float, float, float]) -> tuple[np.ndarray, ...]:  # fmt: skip
+    """The reference of ``native.decode_grasps``: (scores, widths, translations, rotations, counts per frame)."""
+    f32 = np.float32
+    max_width, width_margin, max_offset, grasp_depth = gripper
+    width = regions["width_prob"] * f32(max_width) + f32(width_margin)
+    offset = regions["turns"][..., 1:4] * f32(max_offset)
+    uv, z, k = regions["uv"], regions["z"], regions["intrinsics"]
+    fx, fy, cx, cy = (k[:, i, None] for i in range(4))
+    centre = np.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], axis=-1)  # (B, K, 3)
+    jaw_line = centre[:, :, None, :] + offset  # where the fingers close
+    heat = np.clip(regions["heat"][..., None], f32(0), f32(1))
+    score = np.sqrt(regions["top_prob"] * heat)
+    # All frames at once: flatten (B, K, M) → rows, keep the valid ones, split per frame at the end.
+    keep = np.broadcast_to(regions["valid"][..., None], score.shape).reshape(score.shape[0], -1)
+    keep_flat = keep.reshape(-1)
+    idx = regions["top_idx"].reshape(-1)[keep_flat]
+    rot = rotation_from_trig(
+        regions["cos_theta"].reshape(-1)[keep_flat], regions["sin_theta"].reshape(-1)[keep_flat],
+        np.cos(gammas[idx]), np.sin(gammas[idx]), np.cos(betas[idx]), np.sin(betas[idx]),
+    )  # fmt: skip
+    # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
+    position = jaw_line.reshape(-1, 3)[keep_flat].astype(np.float64) - grasp_depth * rot[:, :, 0]
+    scores = score.reshape(-1)[keep_flat].astype(np.float64)
+    widths = width.reshape(-1)[keep_flat].astype(np.float64)
+    return scores, widths, position, rot, keep.sum(axis=1)
 
 
 def decode_grasps(
@@ -71,33 +107,32 @@ def decode_grasps(
     m = min(anchors_per_region or rcfg.anchors_per_region, prob.shape[-1])
     top_prob, top_idx = prob.topk(m, dim=-1)  # (B, K, M)
     refine = outputs["refine"].float().gather(2, top_idx[..., None].expand(-1, -1, -1, 5))  # (B, K, M, 5)
-    # torch computes the transcendental functions; the float32 arithmetic after them runs in numpy, which
-    # rounds each elementwise operation as torch does (the same values) at a fraction of its per-op cost.
+    # torch computes the transcendental functions; the float32 arithmetic after them runs in numpy (which
+    # rounds each elementwise operation as torch does: the same values, at a fraction of its per-op cost) or in
+    # the compiled loop of model.native, which evaluates the same expressions grasp by grasp.
     width_prob = torch.sigmoid(refine[..., 0]).cpu().numpy()
     turns = torch.tanh(refine[..., 1:5]).cpu().numpy()  # dθ, then the three offset coordinates
-    top_prob_np = top_prob.cpu().numpy()
     f32 = np.float32
-    width = width_prob * f32(config.gripper.max_width) + f32(config.gripper.width_margin)
     dtheta = turns[..., 0] * f32(math.pi / config.head.num_theta_bins / 2)
-    offset = turns[..., 1:4] * f32(rcfg.max_offset)
-    uv, z = outputs["center_uv"].float().cpu().numpy(), outputs["center_z"].float().cpu().numpy()
-    k = intrinsics.float().cpu().numpy()
-    fx, fy, cx, cy = (k[:, i, None] for i in range(4))
-    centre = np.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], axis=-1)  # (B, K, 3)
-    jaw_line = centre[:, :, None, :] + offset  # where the fingers close
-    theta = outputs["center_theta"].float().cpu().numpy()[..., None] + dtheta
-    heat = np.clip(outputs["center_heat"].float().cpu().numpy()[..., None], f32(0), f32(1))
-    score = np.sqrt(top_prob_np * heat)
-    # All frames at once: flatten (B, K, M) → rows, keep the valid ones, split per frame at the end.
-    keep = np.broadcast_to(outputs["center_valid"].cpu().numpy()[..., None], score.shape).reshape(score.shape[0], -1)
-    counts = keep.sum(axis=1)
-    keep_flat = keep.reshape(-1)
-    idx = top_idx.reshape(-1).cpu().numpy()[keep_flat]
-    rot = angles_to_rotation(theta.reshape(-1)[keep_flat], gammas[idx], betas[idx])
-    # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
-    position = jaw_line.reshape(-1, 3)[keep_flat].astype(np.float64) - config.gripper.grasp_depth * rot[:, :, 0]
-    scores = score.reshape(-1)[keep_flat].astype(np.float64)
-    widths = width.reshape(-1)[keep_flat].astype(np.float64)
+    theta = (outputs["center_theta"].float().cpu().numpy()[..., None] + dtheta).astype(np.float64)
+    regions = {
+        "top_prob": top_prob.cpu().numpy(),
+        "top_idx": top_idx.cpu().numpy(),
+        "width_prob": width_prob,
+        "turns": turns,
+        "uv": outputs["center_uv"].float().cpu().numpy(),
+        "z": outputs["center_z"].float().cpu().numpy(),
+        "heat": outputs["center_heat"].float().cpu().numpy(),
+        "valid": outputs["center_valid"].cpu().numpy(),
+        "intrinsics": intrinsics.float().cpu().numpy(),
+        "cos_theta": np.cos(theta),
+        "sin_theta": np.sin(theta),
+    }
+    gripper = (config.gripper.max_width, config.gripper.width_margin, rcfg.max_offset, config.gripper.grasp_depth)
+    compiled = native.decode_grasps(regions, _anchor_trig(rcfg.num_gamma, rcfg.num_beta), gripper)
+    scores, widths, position, rot, counts = (
+        compiled if compiled is not None else _decode_numpy(regions, gammas, betas, gripper)
+    )
     bounds = np.cumsum(counts)[:-1]
     return [
         Grasps(

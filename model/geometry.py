@@ -56,17 +56,23 @@ def rot_y(angle: np.ndarray) -> np.ndarray:
 
 
 def angles_to_rotation(theta: np.ndarray, gamma: np.ndarray, beta: np.ndarray) -> np.ndarray:
-    """Compose R = R0(θ) · Rz(γ) · Ry(β); all inputs (N,), output (N, 3, 3).
+    """Compose R = R0(θ) · Rz(γ) · Ry(β); all inputs (N,), output (N, 3, 3)."""
+    t = np.asarray(theta, dtype=np.float64).reshape(-1)
+    g = np.asarray(gamma, dtype=np.float64).reshape(-1)
+    b = np.asarray(beta, dtype=np.float64).reshape(-1)
+    return rotation_from_trig(np.cos(t), np.sin(t), np.cos(g), np.sin(g), np.cos(b), np.sin(b))
+
+
+def rotation_from_trig(cos_theta: np.ndarray, sin_theta: np.ndarray, cos_gamma: np.ndarray, sin_gamma: np.ndarray,
+                       cos_beta: np.ndarray, sin_beta: np.ndarray) -> np.ndarray:  # fmt: skip
+    """:func:`angles_to_rotation` from the angles' cosines and sines (each (N,) float64).
 
     The product written out entry by entry (R0 has rows (0, c, −s), (0, s, c), (1, 0, 0)): a few whole-array
     operations instead of two stacks of 3×3 matrix products, ~10× cheaper for the decoder's 512 grasps.
     """
-    t = np.asarray(theta, dtype=np.float64).reshape(-1)
-    g = np.asarray(gamma, dtype=np.float64).reshape(-1)
-    b = np.asarray(beta, dtype=np.float64).reshape(-1)
-    ct, st, cg, sg, cb, sb = np.cos(t), np.sin(t), np.cos(g), np.sin(g), np.cos(b), np.sin(b)
+    ct, st, cg, sg, cb, sb = cos_theta, sin_theta, cos_gamma, sin_gamma, cos_beta, sin_beta
     sg_cb, sg_sb = sg * cb, sg * sb
-    out = np.empty((len(t), 3, 3))
+    out = np.empty((len(ct), 3, 3))
     out[:, 0, 0] = ct * sg_cb + st * sb
     out[:, 0, 1] = ct * cg
     out[:, 0, 2] = ct * sg_sb - st * cb

@@ -29,6 +29,7 @@ __all__ = [
     "area_downsample",
     "available",
     "cell_min_depth",
+    "decode_grasps",
     "depth_cloud",
     "farthest_points",
     "grasp_collision_counts",
@@ -158,6 +159,11 @@ def _library() -> ctypes.CDLL | None:
     ]  # fmt: skip
     lib.e3g_positive_median.restype = ctypes.c_int64
     lib.e3g_positive_median.argtypes = [_PTR, _I64, _PTR]  # values (float32), n, out
+    lib.e3g_decode_grasps.restype = ctypes.c_int
+    lib.e3g_decode_grasps.argtypes = [
+        *[_I64] * 3, *[_PTR] * 15, _I64,  # b, k, m, 9 region arrays, theta cos/sin, anchor cos/sin, anchors
+        _F32, _F32, _F32, _F64, *[_PTR] * 5,  # max width, width margin, max offset, grasp depth, outputs
+    ]  # fmt: skip
     return lib
 
 
@@ -386,6 +392,49 @@ def positive_median(values: np.ndarray) -> tuple[float, int] | None:
     if count < 0:
         raise MemoryError("e3g_positive_median: out of memory")
     return float(out[0]), int(count)
+
+
+def decode_grasps(
+    regions: dict[str, np.ndarray],
+    anchors: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    gripper: tuple[float, float, float, float],
+) -> tuple[np.ndarray, ...] | None:
+    """The valid regions' grasps of ``model.decode.decode_grasps`` from its per-anchor arrays, or None.
+
+    Args:
+        regions: ``top_prob``, ``top_idx``, ``width_prob``, ``cos_theta``, ``sin_theta`` (B, K, M); ``turns``
+            (B, K, M, 4); ``uv`` (B, K, 2); ``z``, ``heat``, ``valid`` (B, K); ``intrinsics`` (B, 4).
+        anchors: cos γ, sin γ, cos β, sin β of every anchor (A,).
+        gripper: max width, width margin, max offset (float32) and grasp depth.
+
+    Returns:
+        (scores, widths, translations, rotations, counts per frame), the grasps frame by frame.
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    b, k, m = regions["top_prob"].shape
+    f32 = np.float32
+    shapes = {
+        "top_prob": ((b, k, m), f32), "top_idx": ((b, k, m), np.int64), "width_prob": ((b, k, m), f32),
+        "turns": ((b, k, m, 4), f32), "uv": ((b, k, 2), f32), "z": ((b, k), f32), "heat": ((b, k), f32),
+        "valid": ((b, k), np.uint8), "intrinsics": ((b, 4), f32), "cos_theta": ((b, k, m), np.float64),
+        "sin_theta": ((b, k, m), np.float64),
+    }  # fmt: skip
+    arrays = [_shaped(regions[name], shape, name, dtype) for name, (shape, dtype) in shapes.items()]
+    a = len(anchors[0])
+    names = ("cos_gamma", "sin_gamma", "cos_beta", "sin_beta")
+    trig = [_shaped(v, (a,), name) for v, name in zip(anchors, names, strict=True)]
+    n = b * k * m
+    scores, widths = np.empty(n), np.empty(n)
+    translations, rotations, counts = np.empty((n, 3)), np.empty((n, 3, 3)), np.zeros(b, dtype=np.int64)
+    status = lib.e3g_decode_grasps(
+        b, k, m, *(_address(v) for v in (*arrays, *trig)), a, f32(gripper[0]), f32(gripper[1]), f32(gripper[2]),
+        float(gripper[3]), *(_address(v) for v in (scores, widths, translations, rotations, counts)),
+    )  # fmt: skip
+    _check(status, "e3g_decode_grasps")
+    total = int(counts.sum())
+    return scores[:total], widths[:total], translations[:total], rotations[:total], counts
 
 
 def network_input(

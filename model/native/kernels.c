@@ -1230,3 +1230,59 @@ E3G_API int64_t e3g_positive_median(const float *values, int64_t n, float *out) 
     free(keys);
     return m;
 }
+
+/*
+ * Grasps of decoded regions (model.decode.decode_grasps after its torch and numpy steps: the anchor choice, the
+ * transcendental functions and cos/sin): for frame f, region r and anchor slot j, when valid[f, r],
+ *   width = width_prob max_width + width_margin, offset = turns[1..3] max_offset (float32),
+ *   jaw line = ((u - cx) / fx z, (v - cy) / fy z, z) + offset (float32), score = sqrt(top_prob clamp(heat, 0, 1)),
+ *   R = R0(theta) Rz(gamma) Ry(beta) written out as model.geometry.angles_to_rotation writes it (float64, from
+ *   the cosines and sines given), translation = jaw line - grasp_depth R[:, 0].
+ * Shapes: top_prob, width_prob, cos_theta, sin_theta: (b, k, m); top_idx: (b, k, m) anchor indices < anchors;
+ * turns: (b, k, m, 4); uv: (b, k, 2); z, heat, valid: (b, k); intrinsics: (b, 4); the anchors' cosines and sines:
+ * (anchors,). Out: the valid grasps in order, scores, widths (n,), translations (n, 3), rotations (n, 3, 3), and
+ * counts (b,) per frame.
+ */
+E3G_API int e3g_decode_grasps(int64_t b, int64_t k, int64_t m, const float *top_prob, const int64_t *top_idx,
+                              const float *width_prob, const float *turns, const float *uv, const float *z,
+                              const float *heat, const uint8_t *valid, const float *intrinsics,
+                              const double *cos_theta, const double *sin_theta, const double *cos_gamma,
+                              const double *sin_gamma, const double *cos_beta, const double *sin_beta,
+                              int64_t anchors, float max_width, float width_margin, float max_offset,
+                              double grasp_depth, double *scores, double *widths, double *translations,
+                              double *rotations, int64_t *counts) {
+    if (b < 0 || k < 0 || m < 0 || anchors < 1) return E3G_BAD_ARGUMENT;
+    for (int64_t i = 0; i < b * k * m; i++)
+        if (top_idx[i] < 0 || top_idx[i] >= anchors) return E3G_BAD_ARGUMENT;
+    int64_t n = 0;
+    for (int64_t f = 0; f < b; f++) {
+        const float fx = intrinsics[4 * f], fy = intrinsics[4 * f + 1], cx = intrinsics[4 * f + 2];
+        const float cy = intrinsics[4 * f + 3];
+        const int64_t first = n;
+        for (int64_t r = 0; r < k; r++) {
+            const int64_t fr = f * k + r;
+            if (!valid[fr]) continue;
+            const float zc = z[fr];
+            const float centre[3] = {(uv[2 * fr] - cx) / fx * zc, (uv[2 * fr + 1] - cy) / fy * zc, zc};
+            const float h = heat[fr] < 0.0f ? 0.0f : (heat[fr] > 1.0f ? 1.0f : heat[fr]);
+            for (int64_t j = 0; j < m; j++) {
+                const int64_t g = fr * m + j, a = top_idx[g];
+                const double ct = cos_theta[g], st = sin_theta[g], cg = cos_gamma[a], sg = sin_gamma[a];
+                const double cb = cos_beta[a], sb = sin_beta[a], sg_cb = sg * cb, sg_sb = sg * sb;
+                double *rot = rotations + 9 * n;
+                rot[0] = ct * sg_cb + st * sb, rot[1] = ct * cg, rot[2] = ct * sg_sb - st * cb;
+                rot[3] = st * sg_cb - ct * sb, rot[4] = st * cg, rot[5] = st * sg_sb + ct * cb;
+                rot[6] = cg * cb, rot[7] = -sg, rot[8] = cg * sb;
+                for (int i = 0; i < 3; i++) {
+                    const float jaw = centre[i] + turns[4 * g + 1 + i] * max_offset;
+                    translations[3 * n + i] = (double)jaw - grasp_depth * rot[3 * i];
+                }
+                scores[n] = (double)sqrtf(top_prob[g] * h);
+                widths[n] = (double)(width_prob[g] * max_width + width_margin);
+                n++;
+            }
+        }
+        counts[f] = n - first;
+    }
+    return E3G_OK;
+}

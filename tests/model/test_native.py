@@ -244,3 +244,31 @@ def test_positive_median_is_the_lower_median() -> None:
             positive = np.sort(v[v > 0])
             assert native.positive_median(v) == (float(positive[(len(positive) - 1) // 2]), len(positive))
     assert native.positive_median(np.zeros(5, np.float32)) == (0.0, 0)
+
+
+def test_compiled_decoding_equals_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """decode_grasps gives the same grasps, bit for bit, with the compiled loop and with its numpy twin."""
+    import torch
+
+    from model.decode import decode_grasps
+    from model.e3gnet import E3GNet
+
+    if not native.available():
+        pytest.skip("this install has no compiled kernels")
+    torch.manual_seed(0)
+    config = E3GNetConfig().with_variant("tiny").with_input_size(160, 96)
+    net = E3GNet(config).eval()
+    gen = torch.Generator().manual_seed(1)
+    depth = 0.5 + 0.2 * torch.rand(3, 1, 96, 160, generator=gen)
+    depth[:, :, :30] = 0.0
+    k = torch.tensor([[140.0, 140.0, 80.0, 48.0]] * 3)
+    with torch.no_grad():
+        outputs = net(torch.rand(3, 3, 96, 160, generator=gen), depth, k)
+    outputs["center_valid"][0, ::3] = False  # invalid regions are skipped, frame by frame
+    compiled = decode_grasps(outputs, k, config)
+    monkeypatch.setattr(native, "_library", lambda: None)
+    reference = decode_grasps(outputs, k, config)
+    assert [len(g) for g in compiled] == [len(g) for g in reference] and len(compiled[0]) < len(compiled[1])
+    for got, expected in zip(compiled, reference, strict=True):
+        for field in ("scores", "widths", "translations", "rotations", "heights", "depths"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(expected, field))
