@@ -71,6 +71,7 @@ warning instead of an empty one. Synthetic AP (``training/evaluate.py``) stays o
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -288,6 +289,14 @@ def _ransac_plane(
     return normals[best].astype(np.float64), a[best].astype(np.float64)
 
 
+@functools.lru_cache(maxsize=8)
+def _triplets(seed: int, n_sample: int) -> np.ndarray:
+    """The RANSAC triplets a fresh generator of ``seed`` draws first (read-only; the same every frame)."""
+    triplets = np.random.default_rng(seed).integers(0, n_sample, size=(RANSAC_ITERATIONS, 3))
+    triplets.setflags(write=False)
+    return triplets
+
+
 def _plane_hypothesis(work: _WorkMap, n_valid: int, up: np.ndarray | None, seed: int
                       ) -> tuple[np.ndarray, np.ndarray] | None:  # fmt: skip
     """:func:`_ransac_plane` of the work map's valid pixels (at most ``RANSAC_SAMPLE``, evenly spread).
@@ -295,11 +304,10 @@ def _plane_hypothesis(work: _WorkMap, n_valid: int, up: np.ndarray | None, seed:
     The compiled kernel gathers the sample and scores the hypotheses in one call; its fallback is the numpy
     reference, with the same random triplets (drawn here from the same generator).
     """
-    rng = np.random.default_rng(seed)
     n_sample = min(n_valid, RANSAC_SAMPLE)
     min_cos = math.cos(math.radians(MAX_TILT_FROM_UP_DEG))
     found = native.plane_ransac(
-        work.depth, work.ray_x, work.ray_y, n_sample, rng.integers(0, n_sample, size=(RANSAC_ITERATIONS, 3)),
+        work.depth, work.ray_x, work.ray_y, n_sample, _triplets(seed, n_sample),
         up, min_cos, SUPPORT_BAND_M, max(1, n_sample // RANSAC_PRESCORE), RANSAC_FINALISTS,
     )  # fmt: skip
     if found is not False:

@@ -822,10 +822,13 @@ E3G_API int e3g_standing_labels(const int32_t *labels, const float *depth, int64
     if (h < 0 || w < 0 || count < 1 || border < 0) return E3G_BAD_ARGUMENT;
     double *area = calloc((size_t)count, sizeof(double));
     uint8_t *standing = malloc((size_t)count);
-    if (area == NULL || standing == NULL) {
-        free(area), free(standing);
+    float *covered = malloc((size_t)(h * w > 0 ? h * w : 1) * sizeof(float));
+    if (area == NULL || standing == NULL || covered == NULL) {
+        free(area), free(standing), free(covered);
         return E3G_NO_MEMORY;
     }
+    /* every pixel's area first, in a loop the compiler vectorises (the divisions dominate otherwise) */
+    for (int64_t i = 0; i < h * w; i++) covered[i] = (depth[i] * depth[i]) / pixel_scale;
     /* A run of one label's pixels continues its running sum in a register: the same additions in the same
      * order as adding each pixel into area[label], without a store and reload per pixel. */
     int32_t current = 0;
@@ -834,14 +837,14 @@ E3G_API int e3g_standing_labels(const int32_t *labels, const float *depth, int64
         const int32_t l = labels[i];
         if (l == 0) continue;
         if (l < 0 || l >= count) {
-            free(area), free(standing);
+            free(area), free(standing), free(covered);
             return E3G_BAD_ARGUMENT;
         }
         if (l != current) {
             if (current > 0) area[current] = sum;
             current = l, sum = area[l];
         }
-        sum += (double)((depth[i] * depth[i]) / pixel_scale);
+        sum += (double)covered[i];
     }
     if (current > 0) area[current] = sum;
     for (int64_t l = 0; l < count; l++) standing[l] = l > 0 && area[l] >= min_area;
@@ -852,7 +855,7 @@ E3G_API int e3g_standing_labels(const int32_t *labels, const float *depth, int64
             else if (u == border && w - border > border) u = w - border - 1; /* skip the row's interior */
     }
     for (int64_t i = 0; i < h * w; i++) out[i] = standing[labels[i]];
-    free(area), free(standing);
+    free(area), free(standing), free(covered);
     return E3G_OK;
 }
 
