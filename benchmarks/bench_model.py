@@ -127,10 +127,11 @@ def run(args: argparse.Namespace, detector: GraspDetector | None = None) -> dict
         with torch.inference_mode():
             detector.model.forward_dense(x)
         dense_only.append((time.perf_counter() - t0) * 1000)
-    macs = count_macs(detector.model, x[:1])
+    # The torch network the graphs come from: onnxruntime's stand-in runs no torch convs for the hooks to see.
+    macs = count_macs(getattr(detector.model, "net", detector.model), x[:1])
     out: dict[str, Any] = {
         "benchmark": "model",
-        "backend": "torch",
+        "backend": detector.card.get("backend", "torch"),
         "model_id": detector.model_id,
         "variant": detector.config.encoder.variant,
         "reparameterized": detector.model.is_reparameterized,
