@@ -190,7 +190,7 @@ class GraspDetector:
         t0 = time.perf_counter()
         checked = [f if isinstance(f, CheckedFrame) else self.validate(f) for f in frames]
         prepared: list[PreparedFrame] = [prepare_frame(frame, self.config.input) for frame in checked]
-        batch = collate(prepared, self.device)
+        batch = collate(prepared, self.device, rgb_bytes=True)
         t1 = time.perf_counter()
         with self._lock, torch.inference_mode():
             rgb = batch["rgb"].contiguous(memory_format=torch.channels_last)

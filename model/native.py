@@ -106,7 +106,7 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_area_downsample_u8.argtypes = [_PTR, _I64, _I64, _I64, _I64, _PTR]
     lib.e3g_network_input.restype = ctypes.c_int
     lib.e3g_network_input.argtypes = [
-        _PTR, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, channels last, depth, median, intrinsics (float32)
+        _PTR, ctypes.c_int, ctypes.c_int, _PTR, _PTR, _PTR,  # rgb, bytes, channels last, depth, median, intrinsics
         _I64, _I64, _I64, ctypes.c_float, ctypes.c_float, _PTR,  # b, h, w, scale, clip, out (float32)
     ]  # fmt: skip
     lib.e3g_cell_min_depth.restype = ctypes.c_int
@@ -449,7 +449,8 @@ def network_input(
     """(B, 6, H, W) float32 network input (:func:`model.preprocess.build_input`'s values), or None without the kernels.
 
     Args:
-        rgb: float32 in [0, 1], (B, H, W, 3) when ``channels_last``, else (B, 3, H, W).
+        rgb: float32 in [0, 1] or uint8 (divided by 255 here), (B, H, W, 3) when ``channels_last``, else
+            (B, 3, H, W).
         depth: (B, H, W) float32 metres, 0 = invalid.
         median: (B,) each frame's depth median; intrinsics: (B, 4) fx, fy, cx, cy.
         scale, clip: the depth normalisation (``InputConfig.depth_norm_scale``, ``depth_clip``).
@@ -458,14 +459,17 @@ def network_input(
     if lib is None or depth.ndim != 3:
         return None
     b, h, w = depth.shape
-    colour = _shaped(rgb, (b, h, w, 3) if channels_last else (b, 3, h, w), "rgb", np.float32)
+    rgb_bytes = rgb.dtype == np.uint8
+    colour = _shaped(rgb, (b, h, w, 3) if channels_last else (b, 3, h, w), "rgb", np.uint8 if rgb_bytes else np.float32)
     arrays = (
         colour, _shaped(depth, (b, h, w), "depth", np.float32), _shaped(median, (b,), "median", np.float32),
         _shaped(intrinsics, (b, 4), "intrinsics", np.float32),
     )  # fmt: skip
     out = np.empty((b, 6, h, w), dtype=np.float32)
     first, z, middle, k = (_address(a) for a in arrays)
-    status = lib.e3g_network_input(first, int(channels_last), z, middle, k, b, h, w, scale, clip, _address(out))
+    status = lib.e3g_network_input(
+        first, int(rgb_bytes), int(channels_last), z, middle, k, b, h, w, scale, clip, _address(out)
+    )
     _check(status, "e3g_network_input")
     return out
 

@@ -243,16 +243,18 @@ def build_input(
     """Assemble the 6-channel input.
 
     Args:
-        rgb: (B, 3, H, W) float in [0, 1].
+        rgb: (B, 3, H, W) float in [0, 1], or uint8 (``collate(..., rgb_bytes=True)``: divided by 255 here).
         depth_m: (B, 1, H, W) metres, 0 = invalid.
         intrinsics: (B, 4) fx, fy, cx, cy at this resolution.
 
     Returns:
-        (B, 6, H, W) tensor.
+        (B, 6, H, W) float tensor.
     """
     fast = _native_input(rgb, depth_m, intrinsics, config)
     if fast is not None:
         return fast
+    if rgb.dtype == torch.uint8:
+        rgb = rgb.float().div_(255.0)
     h, w = rgb.shape[-2:]
     rays = ray_grid(h, w, intrinsics[:, 0], intrinsics[:, 1], intrinsics[:, 2], intrinsics[:, 3])
     return torch.cat([rgb, normalise_depth(depth_m, config), rays.to(rgb.dtype)], dim=1)
@@ -263,11 +265,13 @@ def _native_input(
 ) -> torch.Tensor | None:
     """:func:`build_input` in one compiled pass (the same float32 values, 0.9 -> 0.3 ms at 320×180), or None.
 
-    Only for what it stands for exactly: CPU float32 tensors that need no gradient, with RGB in
-    channels-last memory (as :func:`collate` makes it) or contiguous.
+    Only for what it stands for exactly: CPU float32 tensors that need no gradient, with RGB (float32 or
+    uint8) in channels-last memory (as :func:`collate` makes it) or contiguous.
     """
-    tensors = (rgb, depth_m, intrinsics)
+    tensors = (depth_m, intrinsics)
     if not all(t.device.type == "cpu" and t.dtype == torch.float32 and not t.requires_grad for t in tensors):
+        return None
+    if rgb.device.type != "cpu" or rgb.dtype not in (torch.float32, torch.uint8) or rgb.requires_grad:
         return None
     if rgb.dim() != 4 or rgb.shape[1] != 3 or depth_m.dim() != 4 or depth_m.shape[1] != 1:
         return None
@@ -289,9 +293,17 @@ def _native_input(
     return None if out is None else torch.from_numpy(out)
 
 
-def collate(frames: Sequence[PreparedFrame], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Stack prepared frames into tensors: rgb (B,3,H,W) in [0,1], depth (B,1,H,W), intrinsics (B,4)."""
-    rgb = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2).float().div_(255.0)
+def collate(
+    frames: Sequence[PreparedFrame], device: torch.device | str = "cpu", rgb_bytes: bool = False
+) -> dict[str, torch.Tensor]:
+    """Stack prepared frames into tensors: rgb (B,3,H,W) in [0,1], depth (B,1,H,W), intrinsics (B,4).
+
+    With ``rgb_bytes`` the RGB stays uint8 (channels-last memory), which :func:`build_input` divides by 255
+    itself: one pass over the pixels instead of two (the detector's inference path).
+    """
+    rgb = torch.from_numpy(np.stack([f.rgb for f in frames])).permute(0, 3, 1, 2)
+    if not rgb_bytes:
+        rgb = rgb.float().div_(255.0)
     depth = torch.from_numpy(np.stack([f.depth_m for f in frames]))[:, None]
     k = torch.tensor(
         [[f.intrinsics.fx, f.intrinsics.fy, f.intrinsics.cx, f.intrinsics.cy] for f in frames], dtype=torch.float32

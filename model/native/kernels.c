@@ -564,26 +564,40 @@ E3G_API int e3g_farthest_points(const float *distances, const uint8_t *inside, c
 
 /*
  * The 6-channel network input of model.preprocess.build_input, in float32 as torch computes it: the RGB
- * channels as given, the normalised depth ((z - median) / scale, clamped to [-clip, clip], 0 where z <= 0)
- * and the ray grid ((u - cx) / fx, (v - cy) / fy). rgb: (b, h, w, 3) when channels_last, else (b, 3, h, w);
+ * channels as given (bytes: (float)value / 255, as collate's .float().div_(255) makes them), the normalised
+ * depth ((z - median) / scale, clamped to [-clip, clip], 0 where z <= 0) and the ray grid ((u - cx) / fx,
+ * (v - cy) / fy). rgb: float32, or uint8 when rgb_bytes; (b, h, w, 3) when channels_last, else (b, 3, h, w);
  * depth: (b, h, w); median: (b,); intrinsics: (b, 4) fx, fy, cx, cy; out: (b, 6, h, w).
  */
-E3G_API int e3g_network_input(const float *rgb, int channels_last, const float *depth, const float *median,
-                              const float *intrinsics, int64_t b, int64_t h, int64_t w, float scale, float clip,
-                              float *out) {
+E3G_API int e3g_network_input(const void *rgb, int rgb_bytes, int channels_last, const float *depth,
+                              const float *median, const float *intrinsics, int64_t b, int64_t h, int64_t w,
+                              float scale, float clip, float *out) {
     if (b < 0 || h < 0 || w < 0 || !(scale > 0.0f)) return E3G_BAD_ARGUMENT;
     const int64_t plane = h * w;
     for (int64_t f = 0; f < b; f++) {
         float *x = out + f * 6 * plane;
-        const float *source = rgb + f * 3 * plane;
-        if (channels_last) {
-            for (int64_t i = 0; i < plane; i++) {
-                x[i] = source[3 * i];
-                x[plane + i] = source[3 * i + 1];
-                x[2 * plane + i] = source[3 * i + 2];
+        if (rgb_bytes) {
+            const uint8_t *source = (const uint8_t *)rgb + f * 3 * plane;
+            if (channels_last) {
+                for (int64_t i = 0; i < plane; i++) {
+                    x[i] = (float)source[3 * i] / 255.0f;
+                    x[plane + i] = (float)source[3 * i + 1] / 255.0f;
+                    x[2 * plane + i] = (float)source[3 * i + 2] / 255.0f;
+                }
+            } else {
+                for (int64_t i = 0; i < 3 * plane; i++) x[i] = (float)source[i] / 255.0f;
             }
         } else {
-            memcpy(x, source, (size_t)(3 * plane) * sizeof(float));
+            const float *source = (const float *)rgb + f * 3 * plane;
+            if (channels_last) {
+                for (int64_t i = 0; i < plane; i++) {
+                    x[i] = source[3 * i];
+                    x[plane + i] = source[3 * i + 1];
+                    x[2 * plane + i] = source[3 * i + 2];
+                }
+            } else {
+                memcpy(x, source, (size_t)(3 * plane) * sizeof(float));
+            }
         }
         const float *z = depth + f * plane;
         const float m = median[f];

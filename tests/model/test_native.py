@@ -86,6 +86,12 @@ def test_network_input_equals_torch_build_input(monkeypatch: pytest.MonkeyPatch)
             reference = build_input(rgb, depth, k, config)
         assert compiled.shape == (b, 6, h, w) and compiled.is_contiguous()
         assert torch.equal(compiled, reference), trial
+        # collate(..., rgb_bytes=True) hands over the bytes: divided by 255 inside, the same values either way
+        raw = torch.from_numpy(colour).permute(0, 3, 1, 2)
+        assert torch.equal(build_input(raw, depth, k, config), reference), trial
+        with monkeypatch.context() as patch:
+            patch.setattr(native, "_library", lambda: None)
+            assert torch.equal(build_input(raw, depth, k, config), reference), trial
     # Tensors that need a gradient, or live elsewhere, take torch's path (the same function, differentiable).
     rgb.requires_grad_(True)
     assert build_input(rgb, depth, k, config).requires_grad
