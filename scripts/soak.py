@@ -51,6 +51,7 @@ from e3grasp_client import (  # noqa: E402 - after the path fix above
     GraspGrpcClient,
     Overloaded,
     RetryPolicy,
+    ServerUnavailable,
 )
 from e3grasp_client._result import DetectResult  # noqa: E402
 
@@ -301,10 +302,11 @@ class WorkerClients:
 
 
 def send_one(clients: WorkerClients, label: str, frame: FrameTuple, request_id: str, timeout_s: float) -> str:
-    """One detect call over ``label``; its outcome: ``ok``, ``rejected`` or ``failed:<kind>``.
+    """One detect call over ``label``; its outcome: ``ok``, ``rejected``, ``refused`` or ``failed:<kind>``.
 
     Only ``Overloaded`` (503, RESOURCE_EXHAUSTED with retry-after; on a stream, a result whose ``.error``
-    is RESOURCE_EXHAUSTED) is a rejection. A success must echo ``request_id``.
+    is RESOURCE_EXHAUSTED) is a rejection. ``refused``: the REST client could not open a connection, so
+    nothing was sent (a closed listener). A success must echo ``request_id``.
     """
     rgb, depth, k = frame
     result: DetectResult
@@ -325,6 +327,8 @@ def send_one(clients: WorkerClients, label: str, frame: FrameTuple, request_id: 
             result = clients.get(label).detect(rgb, depth, k, depth_scale=0.001, request_id=request_id, top_k=10)
     except Overloaded:
         return "rejected"
+    except ServerUnavailable as err:
+        return "refused" if isinstance(err.__cause__, httpx.ConnectError) else "failed:ServerUnavailable"
     except Exception as err:  # noqa: BLE001 - every other error kind is counted, not raised
         return f"failed:{type(err).__name__}"
     return "ok" if result.request_id == request_id else "failed:WrongRequestId"
@@ -404,7 +408,7 @@ def run_load(
                         report.rejected += 1
                     else:
                         report.failed += 1
-                        report.failures[f"{label}:{outcome.split(':', 1)[1]}"] += 1
+                        report.failures[f"{label}:{outcome.split(':', 1)[-1]}"] += 1  # a refusal counts too
             if use_shm:
                 read = clients.shm_requests_read()
                 with lock:

@@ -101,7 +101,9 @@ def transport_errors(what: str, url: str) -> Iterator[None]:
     except httpx.TimeoutException as err:
         raise DeadlineExceeded(f"{what} timed out: {err}") from None
     except httpx.TransportError as err:
-        raise ServerUnavailable(f"cannot reach {url}: {err}") from None
+        # chained, so a caller can tell a refused connection (httpx.ConnectError: nothing was sent) from one
+        # that broke with the request in flight
+        raise ServerUnavailable(f"cannot reach {url}: {err}") from err
 
 
 def result_from_response(response: httpx.Response) -> DetectResult:
