@@ -574,18 +574,20 @@ E3G_API int e3g_network_input(const void *rgb, int rgb_bytes, int channels_last,
                               float scale, float clip, float *out) {
     if (b < 0 || h < 0 || w < 0 || !(scale > 0.0f)) return E3G_BAD_ARGUMENT;
     const int64_t plane = h * w;
+    float byte_value[256]; /* (float)v / 255, looked up instead of divided per pixel: the same values */
+    for (int v = 0; v < 256; v++) byte_value[v] = (float)v / 255.0f;
     for (int64_t f = 0; f < b; f++) {
         float *x = out + f * 6 * plane;
         if (rgb_bytes) {
             const uint8_t *source = (const uint8_t *)rgb + f * 3 * plane;
             if (channels_last) {
                 for (int64_t i = 0; i < plane; i++) {
-                    x[i] = (float)source[3 * i] / 255.0f;
-                    x[plane + i] = (float)source[3 * i + 1] / 255.0f;
-                    x[2 * plane + i] = (float)source[3 * i + 2] / 255.0f;
+                    x[i] = byte_value[source[3 * i]];
+                    x[plane + i] = byte_value[source[3 * i + 1]];
+                    x[2 * plane + i] = byte_value[source[3 * i + 2]];
                 }
             } else {
-                for (int64_t i = 0; i < 3 * plane; i++) x[i] = (float)source[i] / 255.0f;
+                for (int64_t i = 0; i < 3 * plane; i++) x[i] = byte_value[source[i]];
             }
         } else {
             const float *source = (const float *)rgb + f * 3 * plane;
@@ -610,12 +612,11 @@ E3G_API int e3g_network_input(const void *rgb, int rgb_bytes, int channels_last,
         const float fx = intrinsics[4 * f], fy = intrinsics[4 * f + 1];
         const float cx = intrinsics[4 * f + 2], cy = intrinsics[4 * f + 3];
         float *ray_x = x + 4 * plane, *ray_y = x + 5 * plane;
+        for (int64_t u = 0; u < w; u++) ray_x[u] = ((float)u - cx) / fx; /* the first row, then copies of it */
         for (int64_t v = 0; v < h; v++) {
             const float y = ((float)v - cy) / fy;
-            for (int64_t u = 0; u < w; u++) {
-                ray_x[v * w + u] = ((float)u - cx) / fx;
-                ray_y[v * w + u] = y;
-            }
+            if (v > 0) memcpy(ray_x + v * w, ray_x, (size_t)w * sizeof(float));
+            for (int64_t u = 0; u < w; u++) ray_y[v * w + u] = y;
         }
     }
     return E3G_OK;
