@@ -1174,39 +1174,41 @@ E3G_API int e3g_grasp_nms(const double *translations, const double *rotations, i
     return E3G_OK;
 }
 
-/* Raw depth element `index` of a dtype code (0 uint16, 1 float32, 2 float64, 3 uint32, 4 int32) as numpy's
- * astype(float32) rounds it. */
-static inline float raw_as_float(const void *raw, int dtype, int64_t index) {
-    switch (dtype) {
-        case 0: return (float)((const uint16_t *)raw)[index];
-        case 1: return ((const float *)raw)[index];
-        case 2: return (float)((const double *)raw)[index];
-        case 3: return (float)((const uint32_t *)raw)[index];
-        default: return (float)((const int32_t *)raw)[index];
-    }
-}
-
 /*
- * Metric depth as model.preprocess.prepare_frame computes it: (float32)raw * scale, 0 where that is not finite
- * or outside [min_depth, max_depth]. raw: (h, w) of dtype code `dtype` with element strides stride_y, stride_x;
- * out: (h, w); counts: [0] the pixels > 0 before the range check, [1] the pixels in range.
+ * Metric depth as model.preprocess.prepare_frame computes it: (float32)raw * scale (numpy's astype(float32)
+ * rounding), 0 where that is not finite or outside [min_depth, max_depth]. raw: (h, w) of dtype code `dtype`
+ * (0 uint16, 1 float32, 2 float64, 3 uint32, 4 int32) with element strides stride_y, stride_x; out: (h, w);
+ * counts: [0] the pixels > 0 before the range check, [1] the pixels in range.
  */
+#define METRIC_DEPTH_LOOP(type)                                                                          \
+    for (int64_t v = 0; v < h; v++) {                                                                    \
+        const type *row = (const type *)raw + v * stride_y;                                              \
+        float *dst = out + v * w;                                                                        \
+        for (int64_t u = 0; u < w; u++) {                                                                \
+            float z = (float)row[u * stride_x] * scale;                                                  \
+            z = isfinite(z) ? z : 0.0f;                                                                  \
+            const int in_range = z >= min_depth && z <= max_depth;                                      \
+            nonzero += z > 0.0f;                                                                         \
+            valid += in_range;                                                                           \
+            dst[u] = in_range ? z : 0.0f;                                                                \
+        }                                                                                                \
+    }
+
 E3G_API int e3g_metric_depth(const void *raw, int dtype, int64_t h, int64_t w, int64_t stride_y, int64_t stride_x,
                              float scale, float min_depth, float max_depth, float *out, int64_t *counts) {
     if (dtype < 0 || dtype > 4 || h < 0 || w < 0) return E3G_BAD_ARGUMENT;
     int64_t nonzero = 0, valid = 0;
-    for (int64_t v = 0; v < h; v++)
-        for (int64_t u = 0; u < w; u++) {
-            float z = raw_as_float(raw, dtype, v * stride_y + u * stride_x) * scale;
-            if (!isfinite(z)) z = 0.0f;
-            nonzero += z > 0.0f;
-            const int in_range = z >= min_depth && z <= max_depth;
-            valid += in_range;
-            out[v * w + u] = in_range ? z : 0.0f;
-        }
+    switch (dtype) { /* one loop per dtype: no switch per pixel */
+        case 0: METRIC_DEPTH_LOOP(uint16_t) break;
+        case 1: METRIC_DEPTH_LOOP(float) break;
+        case 2: METRIC_DEPTH_LOOP(double) break;
+        case 3: METRIC_DEPTH_LOOP(uint32_t) break;
+        default: METRIC_DEPTH_LOOP(int32_t) break;
+    }
     counts[0] = nonzero, counts[1] = valid;
     return E3G_OK;
 }
+#undef METRIC_DEPTH_LOOP
 
 /*
  * The lower median of the values > 0 (the ((n - 1) / 2)-th smallest, as torch.median and np.partition pick it)
