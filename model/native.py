@@ -612,19 +612,27 @@ def plane_ransac(
     return normal.astype(np.float64), point.astype(np.float64)
 
 
-def plane_band(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray, offset: float,
-               band: float) -> np.ndarray | None:  # fmt: skip
-    """(h, w) uint8: valid pixels within ``band`` of the plane n·p + offset = 0 (float32); None without kernels."""
+def _plane_map(kernel: str, depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray,
+               offset: float, *thresholds: float) -> np.ndarray | None:  # fmt: skip
+    """(h, w) uint8 of a per-pixel plane test kernel on a work map, or None without the kernels."""
     lib = _library()
     if lib is None:
         return None
     image, rx, ry = _work_map(depth, ray_x, ray_y)
     n = _shaped(normal, (3,), "normal", np.float32)
     out = np.empty(image.shape, dtype=np.uint8)
-    status = lib.e3g_plane_band(_address(image), *image.shape, _address(rx), _address(ry), _address(n),
-                                np.float32(offset), band, _address(out))  # fmt: skip
-    _check(status, "e3g_plane_band")
+    status = getattr(lib, kernel)(
+        _address(image), *image.shape, _address(rx), _address(ry), _address(n), np.float32(offset), *thresholds,
+        _address(out),
+    )  # fmt: skip
+    _check(status, kernel)
     return out
+
+
+def plane_band(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray, offset: float,
+               band: float) -> np.ndarray | None:  # fmt: skip
+    """(h, w) uint8: valid pixels within ``band`` of the plane n·p + offset = 0 (float32); None without kernels."""
+    return _plane_map("e3g_plane_band", depth, ray_x, ray_y, normal, offset, band)
 
 
 def above_plane(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal: np.ndarray, offset: float,
@@ -633,16 +641,7 @@ def above_plane(depth: np.ndarray, ray_x: np.ndarray, ray_y: np.ndarray, normal:
 
     None without the kernels.
     """
-    lib = _library()
-    if lib is None:
-        return None
-    image, rx, ry = _work_map(depth, ray_x, ray_y)
-    n = _shaped(normal, (3,), "normal", np.float32)
-    out = np.empty(image.shape, dtype=np.uint8)
-    status = lib.e3g_above_plane(_address(image), *image.shape, _address(rx), _address(ry), _address(n),
-                                 np.float32(offset), above, jump, _address(out))  # fmt: skip
-    _check(status, "e3g_above_plane")
-    return out
+    return _plane_map("e3g_above_plane", depth, ray_x, ray_y, normal, offset, above, jump)
 
 
 def standing_labels(labels: np.ndarray, depth: np.ndarray, count: int, pixel_scale: float, min_area: float,
