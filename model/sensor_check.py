@@ -19,8 +19,9 @@ pixel window that holds every pixel whose point can fall inside it (a convex box
 projects into the hull of its corners). Windows wider or taller than :data:`MAX_WINDOW_SIDE_PX` are read
 every s-th pixel, and each read pixel then counts for s², so the rule stays about as strict as at full
 resolution. One comparison per window pixel keeps the pixels within the box's depth range; only those
-few are back-projected and tested, for all boxes at once; the compiled loop of :mod:`model.native` does
-the same per pixel where this install has it.
+few are back-projected and tested, for all boxes at once; where this install has them, the compiled loops
+of :mod:`model.native` do all of it (boxes, corners, windows and the pixel test) in one call, with the same
+floating-point expressions.
 """
 
 from __future__ import annotations
@@ -142,8 +143,8 @@ def sensor_collisions(
         sensor: the caller's depth.
         grasps: grasps in the camera frame of ``sensor``.
         geometry: the gripper's box model (its approach corridor is not used here).
-        use_native: count the window pixels with the compiled loop (:mod:`model.native`) where this
-            install has it (the same counts); False forces the numpy passes (the reference).
+        use_native: build the boxes and count their window pixels in the compiled call (:mod:`model.native`)
+            where this install has it (the same counts); False forces the numpy passes (the reference).
     """
     n = len(grasps)
     if n == 0:
