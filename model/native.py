@@ -1,8 +1,10 @@
-"""The compiled post-processing loops (``model/native/kernels.c``), when this install has them.
+"""The compiled loops of a frame's CPU path (``model/native/kernels.c``), when this install has them.
 
-pip compiles the C file into ``model/native/_kernels*.so`` where it installs the package (an optional setuptools
-extension: an install without a C compiler still works). Each kernel returns exactly what its numpy twin
-returns (the tests compare them on recorded candidates); the numpy code is the reference and the fallback.
+Pre-processing, the region stage around the network, decoding and post-processing. pip compiles the C file
+into ``model/native/_kernels*.so`` where it installs the package (an optional setuptools extension: an
+install without a C compiler still works). Each kernel returns exactly what its numpy (or torch) twin
+returns, the bilinear region features to float rounding (the tests compare them); the numpy code is the
+reference and the fallback.
 
 ``E3GRASP_NATIVE=0`` in the environment turns the kernels off (A/B benchmarks, debugging);
 ``E3GRASP_NATIVE_LIBRARY=/path/to/lib.so`` loads another build of them (``scripts/native_sanitizers.sh``

@@ -1,9 +1,10 @@
 /*
- * Compiled loops of the detector's post-processing, loaded with ctypes by model/native.py.
+ * Compiled loops of the detector's CPU path (pre-processing, the region stage, decoding, post-processing),
+ * loaded with ctypes by model/native.py.
  *
- * Each function computes exactly what its numpy twin computes (same floating-point expressions in the
- * same order; the build turns off FMA contraction), one grasp or one pixel at a time instead of in
- * whole-array passes. The numpy twins stay the reference and the fallback:
+ * Each function computes exactly what its numpy (or torch) twin computes (same floating-point expressions in
+ * the same order; the build turns off FMA contraction), one grasp or one pixel at a time instead of in
+ * whole-array passes. The twins stay the reference and the fallback:
  *
  *   e3g_grasp_collisions  <->  model.gripper.grasp_collisions (box gripper against a voxelised cloud)
  *   e3g_sensor_grasp_counts <-> model.sensor_check.sensor_collisions (gripper boxes against depth pixels)
@@ -14,6 +15,9 @@
  *                               bilinear features, zero padding, align_corners off, and the geometry channels)
  *   e3g_valid_depth, e3g_plane_ransac, e3g_plane_band, e3g_above_plane, e3g_standing_labels,
  *   e3g_region_moments    <->  model.workspace's steps of workspace="auto"
+ *   e3g_grasp_nms         <->  model.postprocess.grasp_nms (the greedy pass)
+ *   e3g_metric_depth, e3g_positive_median <-> model.preprocess's metric depth and valid_depth_median
+ *   e3g_decode_grasps     <->  model.decode._decode_numpy (per-grasp arithmetic after torch and numpy's steps)
  *
  * Plain C99, no Python headers: the library is built as a setuptools extension (so that pip compiles
  * it where it installs the package) but never imported as a module.
