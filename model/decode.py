@@ -52,9 +52,12 @@ def _anchor_trig(num_gamma: int, num_beta: int) -> tuple[np.ndarray, np.ndarray,
     return np.cos(gammas), np.sin(gammas), np.cos(betas), np.sin(betas)
 
 
-def _decode_numpy(regions: dict[str, np.ndarray], gammas: np.ndarray, betas: np.ndarray,
+def _decode_numpy(regions: dict[str, np.ndarray], anchors: tuple[np.ndarray, ...],
                   gripper: tuple[float, float, float, float]) -> tuple[np.ndarray, ...]:  # fmt: skip
-    """The reference of ``native.decode_grasps``: (scores, widths, translations, rotations, counts per frame)."""
+    """The reference of ``native.decode_grasps``: (scores, widths, translations, rotations, counts per frame).
+
+    ``anchors``: cos γ, sin γ, cos β, sin β of every anchor (:func:`_anchor_trig`, shared with the kernel).
+    """
     f32 = np.float32
     max_width, width_margin, max_offset, grasp_depth = gripper
     width = regions["width_prob"] * f32(max_width) + f32(width_margin)
@@ -69,10 +72,8 @@ def _decode_numpy(regions: dict[str, np.ndarray], gammas: np.ndarray, betas: np.
     keep = np.broadcast_to(regions["valid"][..., None], score.shape).reshape(score.shape[0], -1)
     keep_flat = keep.reshape(-1)
     idx = regions["top_idx"].reshape(-1)[keep_flat]
-    rot = rotation_from_trig(
-        regions["cos_theta"].reshape(-1)[keep_flat], regions["sin_theta"].reshape(-1)[keep_flat],
-        np.cos(gammas[idx]), np.sin(gammas[idx]), np.cos(betas[idx]), np.sin(betas[idx]),
-    )  # fmt: skip
+    theta_trig = (regions["cos_theta"].reshape(-1)[keep_flat], regions["sin_theta"].reshape(-1)[keep_flat])
+    rot = rotation_from_trig(*theta_trig, *(values[idx] for values in anchors))
     # GraspNet's grasp point: the fingertips (and the jaw line) reach `depth` past it along the approach.
     position = jaw_line.reshape(-1, 3)[keep_flat].astype(np.float64) - grasp_depth * rot[:, :, 0]
     scores = score.reshape(-1)[keep_flat].astype(np.float64)
@@ -100,7 +101,6 @@ def decode_grasps(
         One :class:`Grasps` per frame (unsorted, unfiltered), in the camera frame.
     """
     rcfg = config.region
-    gammas, betas = anchor_grid(config)
     gamma_mask = _gamma_mask(rcfg.num_gamma, rcfg.num_beta, rcfg.gamma_limit_deg)
     prob = torch.sigmoid(outputs["rotation"].float())
     prob = torch.where(gamma_mask.to(prob.device), prob, torch.zeros_like(prob))
@@ -129,9 +129,10 @@ def decode_grasps(
         "sin_theta": np.sin(theta),
     }
     gripper = (config.gripper.max_width, config.gripper.width_margin, rcfg.max_offset, config.gripper.grasp_depth)
-    compiled = native.decode_grasps(regions, _anchor_trig(rcfg.num_gamma, rcfg.num_beta), gripper)
+    anchors = _anchor_trig(rcfg.num_gamma, rcfg.num_beta)
+    compiled = native.decode_grasps(regions, anchors, gripper)
     scores, widths, position, rot, counts = (
-        compiled if compiled is not None else _decode_numpy(regions, gammas, betas, gripper)
+        compiled if compiled is not None else _decode_numpy(regions, anchors, gripper)
     )
     bounds = np.cumsum(counts)[:-1]
     return [
