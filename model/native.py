@@ -36,6 +36,7 @@ __all__ = [
     "farthest_points",
     "grasp_collision_counts",
     "grasp_nms_keep",
+    "inside_convex",
     "library_path",
     "metric_depth",
     "network_input",
@@ -150,6 +151,8 @@ def _library() -> ctypes.CDLL | None:
     ]  # fmt: skip
     lib.e3g_grasp_nms.restype = ctypes.c_int
     lib.e3g_grasp_nms.argtypes = [_PTR, _PTR, _I64, _F64, _F64, _PTR]  # translations, rotations, n, distance, cos, keep
+    lib.e3g_inside_convex.restype = ctypes.c_int
+    lib.e3g_inside_convex.argtypes = [_PTR, _I64, _PTR, _I64, _F64, _F64, _PTR]  # points, n, hull, k, sign, margin, out
     lib.e3g_sensor_grasp_counts.restype = ctypes.c_int
     lib.e3g_sensor_grasp_counts.argtypes = [
         _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 7,  # depth, dtype, h, w, scale, fx, fy, cx, cy, min/max depth
@@ -768,3 +771,23 @@ def grasp_nms_keep(translations: np.ndarray, rotations: np.ndarray, distance: fl
     keep = np.empty(len(t), dtype=np.uint8)
     _check(lib.e3g_grasp_nms(_address(t), _address(r), len(t), distance, cos_angle, _address(keep)), "e3g_grasp_nms")
     return keep.view(np.bool_)
+
+
+def inside_convex(points: np.ndarray, hull: np.ndarray, orientation: float, margin: float) -> np.ndarray | None:
+    """(N,) bool: 2-D points inside a convex polygon or within ``margin`` of it; None without the kernels.
+
+    ``model.workspace._inside_convex``'s per-point loop.
+
+    Args:
+        points: (N, 2) float64; hull: (K, 2) float64 vertices in order.
+        orientation: the sign (±1) of the hull's signed area; margin: the distance allowed outside (m).
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    p = _shaped(points, (len(points), 2), "points")
+    v = _shaped(hull, (len(hull), 2), "hull")
+    out = np.empty(len(p), dtype=np.uint8)
+    status = lib.e3g_inside_convex(_address(p), len(p), _address(v), len(v), orientation, margin, _address(out))
+    _check(status, "e3g_inside_convex")
+    return out.view(np.bool_)

@@ -119,22 +119,31 @@ BORDER_SAMPLES = 4096
 REFINE_SAMPLE = 4096
 
 
-def _inside_convex(coords: np.ndarray, hull: np.ndarray, margin: float) -> np.ndarray:
+def _inside_convex(coords: np.ndarray, hull: np.ndarray, margin: float, use_native: bool = True) -> np.ndarray:
     """(N,) bool: 2-D points within ``margin`` of a convex polygon (inside it, or closer than ``margin``).
 
-    Vectorised over points × edges; equals ``cv2.pointPolygonTest(hull, p, True) >= -margin``.
+    Equals ``cv2.pointPolygonTest(hull, p, True) >= -margin``. The compiled loop where this install has it;
+    ``use_native=False`` runs the numpy reference, vectorised over points × edges.
     """
     p = np.asarray(coords, dtype=np.float64).reshape(-1, 2)
     v = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
     if len(p) == 0 or len(v) == 0:
         return np.zeros(len(p), dtype=bool)
+    orientation = 1.0
+    if len(v) >= 3:
+        area2 = float((v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]).sum())
+        orientation = math.copysign(1.0, area2)
+    if use_native:
+        # The same expressions per point, stopping at the first edge a point is outside of (~25x faster).
+        found = native.inside_convex(p, v, orientation, margin)
+        if found is not None:
+            return found
     e = np.roll(v, -1, axis=0) - v  # (K, 2) edge k from v[k] to v[k + 1]
     inside = np.zeros(len(p), dtype=bool)
     if len(v) >= 3:
-        area2 = float((v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]).sum())
         # Inside a convex polygon: on the inner side of every edge (the side of its orientation).
         cross = np.subtract.outer(p[:, 1], v[:, 1]) * e[:, 0] - np.subtract.outer(p[:, 0], v[:, 0]) * e[:, 1]
-        inside = np.all(cross * math.copysign(1.0, area2) >= 0, axis=1)
+        inside = np.all(cross * orientation >= 0, axis=1)
     out = np.flatnonzero(~inside)
     if len(out):
         rel = p[out, None, :] - v[None, :, :]  # (M, K, 2)

@@ -129,7 +129,8 @@ def test_auto_ranks_what_stands_on_the_surface_first_and_never_empties_the_answe
     assert warnings == []
 
 
-def test_the_extent_test_matches_opencv_point_polygon_test() -> None:
+@pytest.mark.parametrize("use_native", [True, False])
+def test_the_extent_test_matches_opencv_point_polygon_test(use_native: bool) -> None:
     rng = np.random.default_rng(3)
     hull = cv2.convexHull(rng.normal(size=(40, 2)).astype(np.float32)).reshape(-1, 2)
     points = rng.uniform(-3.0, 3.0, size=(2000, 2))
@@ -137,10 +138,33 @@ def test_the_extent_test_matches_opencv_point_polygon_test() -> None:
     for margin in (0.0, 0.3):
         expected = [cv2.pointPolygonTest(contour, (float(x), float(y)), True) >= -margin for x, y in points]
         # Points within float32 rounding of the boundary may go either way.
-        got = _inside_convex(points, hull.astype(np.float64), margin)
+        got = _inside_convex(points, hull.astype(np.float64), margin, use_native=use_native)
         distance = np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True) for x, y in points])
         decided = np.abs(distance + margin) > 1e-5
         assert np.array_equal(got[decided], np.array(expected)[decided])
+
+
+def test_the_compiled_extent_test_decides_as_the_numpy_reference() -> None:
+    from model import native
+
+    if not native.available():
+        pytest.skip("this install has no compiled kernels")
+    rng = np.random.default_rng(11)
+    cases = 0
+    for n_vertices in (0, 1, 2, 3, 5, 40, 200):
+        for clockwise in (False, True):
+            hull = rng.normal(size=(max(n_vertices, 1), 2))
+            if n_vertices >= 3:
+                hull = cv2.convexHull(hull.astype(np.float32), clockwise=clockwise).reshape(-1, 2).astype(np.float64)
+            hull = hull[:n_vertices]
+            # Points on the vertices and on the edges' midpoints sit exactly on the boundary.
+            boundary = np.concatenate([hull, (hull + np.roll(hull, -1, axis=0)) / 2]) if len(hull) else hull
+            points = np.concatenate([rng.uniform(-3.0, 3.0, size=(500, 2)), boundary])
+            for margin in (0.0, 0.05, 0.5):
+                got = _inside_convex(points, hull, margin)
+                assert np.array_equal(got, _inside_convex(points, hull, margin, use_native=False))
+                cases += int(got.any()) + int((~got).any())
+    assert cases > 40  # both verdicts occur in most cases
 
 
 def test_auto_at_a_higher_resolution_decides_as_at_320_px() -> None:
@@ -261,3 +285,5 @@ def test_the_workspace_kernels_refuse_inconsistent_arrays() -> None:
         native.standing_labels(labels, depth, 2, 1.0, 1e-4, 2)
     with pytest.raises(ValueError, match="bad argument"):  # the label covers 1 pixel, not 10
         native.region_moments(labels, 5, depth, *rays, 10, 1)
+    with pytest.raises(ValueError, match="hull"):
+        native.inside_convex(np.zeros((4, 2)), np.zeros((5, 3)), 1.0, 0.01)
