@@ -49,6 +49,7 @@ __all__ = [
     "sensor_grasp_counts",
     "standing_labels",
     "valid_depth",
+    "workspace_keep",
 ]
 
 # Arrays travel as bare addresses (``_address``): ctypes' ndpointer checks cost ~3 us an argument (~20 us a
@@ -153,6 +154,12 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_grasp_nms.argtypes = [_PTR, _PTR, _I64, _F64, _F64, _PTR]  # translations, rotations, n, distance, cos, keep
     lib.e3g_inside_convex.restype = ctypes.c_int
     lib.e3g_inside_convex.argtypes = [_PTR, _I64, _PTR, _I64, _F64, _F64, _PTR]  # points, n, hull, k, sign, margin, out
+    lib.e3g_workspace_keep.restype = ctypes.c_int
+    lib.e3g_workspace_keep.argtypes = [
+        _PTR, _I64, _PTR, _PTR, _I64, _I64,  # translations, n, intrinsics (float64), things (uint8), h, w
+        _PTR, _F64, _F64, _PTR, _PTR, _PTR, _I64,  # normal, offset, above, origin, basis, hull (float64), k
+        _F64, _F64, _PTR,  # orientation, margin, keep (out)
+    ]  # fmt: skip
     lib.e3g_sensor_grasp_counts.restype = ctypes.c_int
     lib.e3g_sensor_grasp_counts.argtypes = [
         _PTR, ctypes.c_int, _I64, _I64, *[_F64] * 7,  # depth, dtype, h, w, scale, fx, fy, cx, cy, min/max depth
@@ -791,3 +798,42 @@ def inside_convex(points: np.ndarray, hull: np.ndarray, orientation: float, marg
     status = lib.e3g_inside_convex(_address(p), len(p), _address(v), len(v), orientation, margin, _address(out))
     _check(status, "e3g_inside_convex")
     return out.view(np.bool_)
+
+
+def workspace_keep(
+    translations: np.ndarray,
+    intrinsics: tuple[float, float, float, float],
+    things: np.ndarray,
+    plane: tuple[np.ndarray, float, np.ndarray, np.ndarray, np.ndarray],
+    above: float,
+    orientation: float,
+    margin: float,
+) -> np.ndarray | None:
+    """(N,) bool: ``model.workspace.AutoWorkspace.keep`` of grasp centres; None without the kernels.
+
+    Args:
+        translations: (N, 3) float64 grasp centres (camera frame).
+        intrinsics: fx, fy, cx, cy of ``things``, the (h, w) bool map of things standing on the surface.
+        plane: normal (3,), offset, origin (3,), basis (2, 3) and hull (K, 2) of the support surface.
+        above: the least height above the plane; orientation: the sign (±1) of the hull's signed area;
+        margin: how far outside the hull a foot point may lie (m).
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    t = _shaped(translations, (len(translations), 3), "translations")
+    k = np.array(intrinsics, dtype=np.float64)
+    if things.ndim != 2 or k.shape != (4,):
+        raise ValueError(f"things must be (h, w) and intrinsics 4 numbers, got {things.shape} and {k.shape}")
+    mask = np.ascontiguousarray(things, dtype=np.bool_).view(np.uint8)
+    normal, offset, origin, basis, hull = plane
+    n3, o3 = _shaped(normal, (3,), "normal"), _shaped(origin, (3,), "origin")
+    b = _shaped(basis, (2, 3), "basis")
+    v = _shaped(hull, (len(hull), 2), "hull")
+    keep = np.empty(len(t), dtype=np.uint8)
+    status = lib.e3g_workspace_keep(
+        _address(t), len(t), _address(k), _address(mask), *mask.shape, _address(n3), float(offset), above,
+        _address(o3), _address(b), _address(v), len(v), orientation, margin, _address(keep),
+    )  # fmt: skip
+    _check(status, "e3g_workspace_keep")
+    return keep.view(np.bool_)

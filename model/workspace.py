@@ -119,6 +119,14 @@ BORDER_SAMPLES = 4096
 REFINE_SAMPLE = 4096
 
 
+def _orientation(hull: np.ndarray) -> float:
+    """The sign (±1) of a (K, 2) polygon's signed area (+1 for fewer than 3 vertices)."""
+    if len(hull) < 3:
+        return 1.0
+    area2 = float((hull[:, 0] * np.roll(hull[:, 1], -1) - np.roll(hull[:, 0], -1) * hull[:, 1]).sum())
+    return math.copysign(1.0, area2)
+
+
 def _inside_convex(coords: np.ndarray, hull: np.ndarray, margin: float, use_native: bool = True) -> np.ndarray:
     """(N,) bool: 2-D points within ``margin`` of a convex polygon (inside it, or closer than ``margin``).
 
@@ -129,10 +137,7 @@ def _inside_convex(coords: np.ndarray, hull: np.ndarray, margin: float, use_nati
     v = np.asarray(hull, dtype=np.float64).reshape(-1, 2)
     if len(p) == 0 or len(v) == 0:
         return np.zeros(len(p), dtype=bool)
-    orientation = 1.0
-    if len(v) >= 3:
-        area2 = float((v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]).sum())
-        orientation = math.copysign(1.0, area2)
+    orientation = _orientation(v)
     if use_native:
         # The same expressions per point, stopping at the first edge a point is outside of (~25x faster).
         found = native.inside_convex(p, v, orientation, margin)
@@ -174,12 +179,22 @@ class SupportPlane:
 
     def height(self, points: np.ndarray) -> np.ndarray:
         """(N,) signed height (m) of (N, 3) camera-frame points above the plane."""
-        return np.asarray(points, dtype=np.float64) @ self.normal + self.offset
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = self.normal
+        # Written out (not a BLAS product, whose summation order the library picks): the compiled keep's sums.
+        return p[:, 0] * n[0] + p[:, 1] * n[1] + p[:, 2] * n[2] + self.offset
 
     def inside_extent(self, points: np.ndarray, margin: float = EXTENT_MARGIN_M) -> np.ndarray:
         """(N,) bool: the points' foot points on the plane lie within the hull grown by ``margin``."""
-        coords = (np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin) @ self.basis.T
+        d = np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin
+        b = self.basis
+        coords = np.stack([d[:, 0] * b[j, 0] + d[:, 1] * b[j, 1] + d[:, 2] * b[j, 2] for j in range(2)], axis=1)
         return _inside_convex(coords, self.hull, margin)
+
+    @functools.cached_property
+    def orientation(self) -> float:
+        """The sign (±1) of the hull's signed area (+1 for fewer than 3 vertices)."""
+        return _orientation(np.asarray(self.hull, dtype=np.float64).reshape(-1, 2))
 
     def supports(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the points stand on this surface (above it by ``ABOVE_PLANE_M``, within its extent)."""
@@ -465,10 +480,22 @@ class AutoWorkspace:
     things: np.ndarray
     intrinsics: CameraIntrinsics
 
-    def keep(self, grasps: Grasps) -> np.ndarray:
-        """(N,) bool: grasps on things standing on the support surface, within its extent."""
+    def keep(self, grasps: Grasps, use_native: bool = True) -> np.ndarray:
+        """(N,) bool: grasps on things standing on the support surface, within its extent.
+
+        One compiled pass where this install has it (the numpy steps' expressions per grasp, ~5x faster);
+        ``use_native=False`` runs the numpy reference.
+        """
         t = np.asarray(grasps.translations, dtype=np.float64).reshape(-1, 3)
         k = self.intrinsics
+        if use_native:
+            p = self.plane
+            found = native.workspace_keep(
+                t, (k.fx, k.fy, k.cx, k.cy), self.things, (p.normal, p.offset, p.origin, p.basis, p.hull),
+                ABOVE_PLANE_M, p.orientation, EXTENT_MARGIN_M,
+            )  # fmt: skip
+            if found is not None:
+                return found
         h, w = self.things.shape
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.round(k.fx * t[:, 0] / t[:, 2] + k.cx)

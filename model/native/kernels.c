@@ -14,7 +14,7 @@
  *   e3g_propagate_regions <->  model.region_feature_propagation.propagate_region_features (grid_sample's
  *                               bilinear features, zero padding, align_corners off, and the geometry channels)
  *   e3g_valid_depth, e3g_plane_ransac, e3g_plane_band, e3g_above_plane, e3g_standing_labels,
- *   e3g_region_moments, e3g_inside_convex <-> model.workspace's steps of workspace="auto"
+ *   e3g_region_moments, e3g_inside_convex, e3g_workspace_keep <-> model.workspace's steps of workspace="auto"
  *   e3g_grasp_nms         <->  model.postprocess.grasp_nms (the greedy pass)
  *   e3g_metric_depth, e3g_positive_median <-> model.preprocess's metric depth and valid_depth_median
  *   e3g_decode_grasps     <->  model.decode._decode_numpy (per-grasp arithmetic after torch and numpy's steps)
@@ -1310,51 +1310,92 @@ E3G_API int e3g_decode_grasps(int64_t b, int64_t k, int64_t m, const float *top_
     }
     return E3G_OK;
 }
-/*
- * model.workspace._inside_convex: which 2-D points lie inside a convex polygon or within margin of it.
- * points: (n, 2); hull: (k, 2) vertices in order (edge j runs from vertex j to vertex j + 1 mod k);
- * orientation: +1 or -1, the sign of the hull's signed area (the caller's sum; 0 when k < 3: no inside);
- * inside: (n,) 1 or 0. Per point: the side test of every edge, ((py - vy) * ex) - ((px - vx) * ey), times
- * the orientation, >= 0; failing that, the least squared distance to an edge segment (the projection
- * clipped to [0, 1]) <= margin * margin; the numpy twin's expressions in its order.
- */
-E3G_API int e3g_inside_convex(const double *points, int64_t n, const double *hull, int64_t k, double orientation,
-                              double margin, uint8_t *inside) {
-    if (n < 0 || k < 0) return E3G_BAD_ARGUMENT;
-    if (k == 0) {
-        memset(inside, 0, (size_t)n);
-        return E3G_OK;
-    }
-    double *edges = malloc((size_t)k * 2 * sizeof(double));
-    if (edges == NULL) return E3G_NO_MEMORY;
+/* Edge j of a polygon runs from vertex j to vertex j + 1 mod k: (k, 2) differences, or NULL (no memory). */
+static double *polygon_edges(const double *hull, int64_t k) {
+    double *edges = malloc((size_t)(k > 0 ? k : 1) * 2 * sizeof(double));
+    if (edges == NULL) return NULL;
     for (int64_t j = 0; j < k; j++) {
         const int64_t next = j + 1 < k ? j + 1 : 0;
         edges[2 * j] = hull[2 * next] - hull[2 * j];
         edges[2 * j + 1] = hull[2 * next + 1] - hull[2 * j + 1];
     }
-    const double limit = margin * margin;
+    return edges;
+}
+
+/* One point of e3g_inside_convex (limit = margin * margin). */
+static int inside_convex_point(double px, double py, const double *hull, const double *edges, int64_t k,
+                               double orientation, double limit) {
+    int in = k >= 3;
+    for (int64_t j = 0; j < k && in; j++) {
+        const double cross = (py - hull[2 * j + 1]) * edges[2 * j] - (px - hull[2 * j]) * edges[2 * j + 1];
+        in = cross * orientation >= 0;
+    }
+    if (in) return 1;
+    double best = INFINITY;
+    for (int64_t j = 0; j < k; j++) {
+        const double ex = edges[2 * j], ey = edges[2 * j + 1];
+        const double rx = px - hull[2 * j], ry = py - hull[2 * j + 1];
+        const double length2 = ex * ex + ey * ey;
+        double t = (rx * ex + ry * ey) / (length2 > 1e-18 ? length2 : 1e-18);
+        t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+        const double dx = rx - t * ex, dy = ry - t * ey;
+        const double d2 = dx * dx + dy * dy;
+        if (d2 < best) best = d2;
+    }
+    return best <= limit;
+}
+
+/*
+ * model.workspace._inside_convex: which 2-D points lie inside a convex polygon or within margin of it.
+ * points: (n, 2); hull: (k, 2) vertices in order; orientation: +1 or -1, the sign of the hull's signed area
+ * (the caller's sum); inside: (n,) 1 or 0. Per point: the side test of every edge, ((py - vy) * ex) -
+ * ((px - vx) * ey), times the orientation, >= 0 (no inside when k < 3); failing that, the least squared
+ * distance to an edge segment (the projection clipped to [0, 1]) <= margin * margin; the numpy twin's
+ * expressions in its order.
+ */
+E3G_API int e3g_inside_convex(const double *points, int64_t n, const double *hull, int64_t k, double orientation,
+                              double margin, uint8_t *inside) {
+    if (n < 0 || k < 0) return E3G_BAD_ARGUMENT;
+    double *edges = polygon_edges(hull, k);
+    if (edges == NULL) return E3G_NO_MEMORY;
+    for (int64_t i = 0; i < n; i++)
+        inside[i] = (uint8_t)(k > 0 && inside_convex_point(points[2 * i], points[2 * i + 1], hull, edges, k,
+                                                           orientation, margin * margin));
+    free(edges);
+    return E3G_OK;
+}
+
+/*
+ * model.workspace.AutoWorkspace.keep: which grasp centres stand on the support surface.
+ *
+ * translations: (n, 3); intrinsics: fx, fy, cx, cy of things, an (h, w) 0/1 map. A centre is kept when it is
+ * in front of the camera (z > 0), its pixel (rint(fx * x / z + cx), rint(fy * y / z + cy)) is inside the map
+ * and on a thing, its height x * n0 + y * n1 + z * n2 + offset is >= above, and its foot point's plane
+ * coordinates (p - origin) . basis_j lie in the hull (e3g_inside_convex's test). keep: (n,) 1 or 0.
+ */
+E3G_API int e3g_workspace_keep(const double *translations, int64_t n, const double *intrinsics, const uint8_t *things,
+                               int64_t h, int64_t w, const double *normal, double offset, double above,
+                               const double *origin, const double *basis, const double *hull, int64_t k,
+                               double orientation, double margin, uint8_t *keep) {
+    if (n < 0 || h < 0 || w < 0 || k < 0) return E3G_BAD_ARGUMENT;
+    double *edges = polygon_edges(hull, k);
+    if (edges == NULL) return E3G_NO_MEMORY;
+    const double fx = intrinsics[0], fy = intrinsics[1], cx = intrinsics[2], cy = intrinsics[3];
     for (int64_t i = 0; i < n; i++) {
-        const double px = points[2 * i], py = points[2 * i + 1];
-        int in = k >= 3;
-        for (int64_t j = 0; j < k && in; j++) {
-            const double cross = (py - hull[2 * j + 1]) * edges[2 * j] - (px - hull[2 * j]) * edges[2 * j + 1];
-            in = cross * orientation >= 0;
+        const double *t = translations + 3 * i;
+        int kept = 0;
+        if (t[2] > 0) {
+            const double u = rint(fx * t[0] / t[2] + cx), v = rint(fy * t[1] / t[2] + cy);
+            kept = u >= 0 && u < (double)w && v >= 0 && v < (double)h && things[(int64_t)v * w + (int64_t)u];
         }
-        if (!in) {
-            double best = INFINITY;
-            for (int64_t j = 0; j < k; j++) {
-                const double ex = edges[2 * j], ey = edges[2 * j + 1];
-                const double rx = px - hull[2 * j], ry = py - hull[2 * j + 1];
-                const double length2 = ex * ex + ey * ey;
-                double t = (rx * ex + ry * ey) / (length2 > 1e-18 ? length2 : 1e-18);
-                t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
-                const double dx = rx - t * ex, dy = ry - t * ey;
-                const double d2 = dx * dx + dy * dy;
-                if (d2 < best) best = d2;
-            }
-            in = best <= limit;
+        if (kept) kept = t[0] * normal[0] + t[1] * normal[1] + t[2] * normal[2] + offset >= above;
+        if (kept) {
+            const double d0 = t[0] - origin[0], d1 = t[1] - origin[1], d2 = t[2] - origin[2];
+            const double p0 = d0 * basis[0] + d1 * basis[1] + d2 * basis[2];
+            const double p1 = d0 * basis[3] + d1 * basis[4] + d2 * basis[5];
+            kept = k > 0 && inside_convex_point(p0, p1, hull, edges, k, orientation, margin * margin);
         }
-        inside[i] = (uint8_t)in;
+        keep[i] = (uint8_t)kept;
     }
     free(edges);
     return E3G_OK;

@@ -10,7 +10,14 @@ from e3grasp_client.grasps import Grasps
 from model.detector import GraspDetector
 from model.postprocess import postprocess
 from model.types import CameraIntrinsics, DetectOptions, InputError
-from model.workspace import MIN_AUTO_GRASPS, _inside_convex, auto_workspace, base_up_in_camera, fit_support_plane
+from model.workspace import (
+    MIN_AUTO_GRASPS,
+    AutoWorkspace,
+    _inside_convex,
+    auto_workspace,
+    base_up_in_camera,
+    fit_support_plane,
+)
 from tests.box_scene import look_down_pose, render_boxes, world_to_camera
 
 K = CameraIntrinsics(300.0, 300.0, 159.5, 119.5)
@@ -242,7 +249,8 @@ def test_the_compiled_workspace_decides_exactly_as_numpy(monkeypatch: pytest.Mon
     if not native.available():
         pytest.skip("this install has no compiled kernels")
     library = native._library
-    planes = 0
+    planes = kept = 0
+    rng = np.random.default_rng(5)
     for depth, up in _noisy_scenes():
         for width in (SIZE[0], SIZE[0] * 2):  # the 320-px work map, and one subsampled from a 640-px map
             image = cv2.resize(depth, (width, width * SIZE[1] // SIZE[0]), interpolation=cv2.INTER_NEAREST)
@@ -261,7 +269,24 @@ def test_the_compiled_workspace_decides_exactly_as_numpy(monkeypatch: pytest.Mon
             np.testing.assert_array_equal(compiled.plane.origin, reference.plane.origin)
             np.testing.assert_array_equal(compiled.plane.hull, reference.plane.hull)
             np.testing.assert_array_equal(compiled.things, reference.things)
+            kept += _compare_keep(compiled, image, k, rng)
     assert planes >= 8  # most scenes have a table: the comparison covered the whole fit
+    assert kept > 0  # and some grasps stood on it
+
+
+def _compare_keep(workspace: AutoWorkspace, depth: np.ndarray, k: CameraIntrinsics, rng: np.random.Generator) -> int:
+    """The compiled keep equals the numpy one on grasp centres near the surface, off it, off the image and behind."""
+    v, u = np.nonzero(depth > 0)
+    pick = rng.choice(len(u), size=min(len(u), 400), replace=False)
+    z = depth[v[pick], u[pick]].astype(np.float64) - rng.uniform(-0.01, 0.06, size=len(pick))  # into and above
+    with np.errstate(invalid="ignore"):  # the noisy scenes hold infinite depths: NaN centres, never kept
+        centres = np.stack([(u[pick] - k.cx) / k.fx * z, (v[pick] - k.cy) / k.fy * z, z], axis=1)
+    strays = rng.normal(0.0, 1.0, size=(100, 3))  # off the image, behind the camera
+    t = np.concatenate([centres, strays, [[0.0, 0.0, 0.0]]])
+    grasps = Grasps(np.ones(len(t)), np.full(len(t), 0.05), t, np.tile(np.eye(3), (len(t), 1, 1)))
+    got = workspace.keep(grasps)
+    np.testing.assert_array_equal(got, workspace.keep(grasps, use_native=False))
+    return int(got.sum())
 
 
 def test_the_workspace_kernels_refuse_inconsistent_arrays() -> None:
@@ -287,3 +312,6 @@ def test_the_workspace_kernels_refuse_inconsistent_arrays() -> None:
         native.region_moments(labels, 5, depth, *rays, 10, 1)
     with pytest.raises(ValueError, match="hull"):
         native.inside_convex(np.zeros((4, 2)), np.zeros((5, 3)), 1.0, 0.01)
+    with pytest.raises(ValueError, match="basis"):
+        plane = (np.zeros(3), 0.0, np.zeros(3), np.zeros((3, 3)), np.zeros((4, 2)))
+        native.workspace_keep(np.zeros((2, 3)), (1.0, 1.0, 0.0, 0.0), np.zeros((4, 4), bool), plane, 0.01, 1.0, 0.03)
