@@ -296,56 +296,84 @@ done:
     return status;
 }
 
-/* Depth pixel (v, u) as a double, for the depth dtypes the service accepts. */
-static inline double depth_at(const void *depth, int dtype, int64_t index) {
-    switch (dtype) {
-        case 0: return (double)((const uint16_t *)depth)[index];
-        case 1: return (double)((const float *)depth)[index];
-        default: return ((const double *)depth)[index];
+/*
+ * The pixels of one box's window (sensor_box_counts), for one depth dtype: the loop is written once per dtype
+ * so that the per-pixel depth range test compiles without a dtype switch. ray_u holds the window columns'
+ * ((double)u - cx) / fx, and each row's ((double)v - cy) / fy is taken once: the same values as computing
+ * them at every pixel, without two divisions per pixel.
+ */
+#define E3G_WINDOW_COUNT(NAME, TYPE)                                                                          \
+    static double NAME(const TYPE *depth, int64_t w, double scale, double fy, double cy, int64_t u0,          \
+                       int64_t v0, int64_t cols, int64_t rows, int64_t step, double z_near, double z_far,    \
+                       const double *ray_u, const double *r, const double *t, const double *lo,              \
+                       const double *hi) {                                                                   \
+        double inside = 0.0;                                                                                 \
+        for (int64_t row = 0; row < rows; row++) {                                                           \
+            const int64_t v = v0 + row * step;                                                               \
+            const TYPE *line = depth + v * w + u0;                                                           \
+            const double ray_v = ((double)v - cy) / fy;                                                      \
+            for (int64_t col = 0; col < cols; col++) {                                                       \
+                const double raw = (double)line[col * step];                                                 \
+                if (!(raw >= z_near && raw <= z_far)) continue;                                              \
+                const double z = raw * scale;                                                                \
+                const double px = ray_u[col] * z, py = ray_v * z;                                            \
+                const double o0 = px - t[0], o1 = py - t[1], o2 = z - t[2];                                  \
+                int in = 1;                                                                                  \
+                for (int j = 0; j < 3 && in; j++) {                                                          \
+                    const double local = o0 * r[j] + o1 * r[3 + j] + o2 * r[6 + j];                          \
+                    in = local > lo[j] && local < hi[j];                                                     \
+                }                                                                                            \
+                if (in) inside += (double)(step * step);                                                     \
+            }                                                                                                \
+        }                                                                                                    \
+        return inside;                                                                                       \
     }
-}
+E3G_WINDOW_COUNT(window_count_u16, uint16_t)
+E3G_WINDOW_COUNT(window_count_f32, float)
+E3G_WINDOW_COUNT(window_count_f64, double)
+#undef E3G_WINDOW_COUNT
 
 /*
  * Weighted count of depth pixels inside each of b boxes (model.sensor_check.sensor_collisions).
  *
  * depth: (h, w) C-contiguous raw depth, dtype 0 = uint16, 1 = float32, 2 = float64; metres = raw * scale.
  * Box i reads the pixel window u0[i] + stride[i] * (0 .. cols[i]), v0[i] + stride[i] * (0 .. rows[i]),
- * keeps raw depths in [z_near[i], z_far[i]], back-projects them and tests low[i] < R_i^T (p - t_i) < high[i]
- * (strictly, on all three axes); each pixel inside counts stride[i]^2.
+ * keeps raw depths in [z_near[i], z_far[i]], back-projects them (x = ((u - cx) / fx) * z, y = ((v - cy) / fy)
+ * * z) and tests low[i] < R_i^T (p - t_i) < high[i] (strictly, on all three axes); each pixel inside counts
+ * stride[i]^2.
  */
 static int sensor_box_counts(const void *depth, int dtype, int64_t h, int64_t w, double scale, double fx,
-                                  double fy, double cx, double cy, int64_t b, const int64_t *u0, const int64_t *v0,
-                                  const int64_t *cols, const int64_t *rows, const int64_t *stride,
-                                  const double *z_near, const double *z_far, const double *rotations,
-                                  const double *translations, const double *low, const double *high,
-                                  double *counts) {
+                             double fy, double cx, double cy, int64_t b, const int64_t *u0, const int64_t *v0,
+                             const int64_t *cols, const int64_t *rows, const int64_t *stride, const double *z_near,
+                             const double *z_far, const double *rotations, const double *translations,
+                             const double *low, const double *high, double *counts) {
     if (dtype < 0 || dtype > 2 || h < 0 || w < 0 || b < 0) return E3G_BAD_ARGUMENT;
+    int64_t widest = 1;
+    for (int64_t i = 0; i < b; i++) widest = cols[i] > widest ? cols[i] : widest;
+    double *ray_u = malloc((size_t)widest * sizeof(double));
+    if (ray_u == NULL) return E3G_NO_MEMORY;
     for (int64_t i = 0; i < b; i++) {
         const double *r = rotations + 9 * i, *t = translations + 3 * i, *lo = low + 3 * i, *hi = high + 3 * i;
         const int64_t step = stride[i];
-        double inside = 0.0;
+        counts[i] = 0.0;
+        if (cols[i] <= 0 || rows[i] <= 0) continue;
         if (step < 1 || u0[i] < 0 || v0[i] < 0 || u0[i] + (cols[i] - 1) * step >= w || v0[i] + (rows[i] - 1) * step >= h) {
-            if (cols[i] > 0 && rows[i] > 0) return E3G_BAD_ARGUMENT;
+            free(ray_u);
+            return E3G_BAD_ARGUMENT;
         }
-        for (int64_t row = 0; row < rows[i]; row++) {
-            const int64_t v = v0[i] + row * step;
-            for (int64_t col = 0; col < cols[i]; col++) {
-                const int64_t u = u0[i] + col * step;
-                const double raw = depth_at(depth, dtype, v * w + u);
-                if (!(raw >= z_near[i] && raw <= z_far[i])) continue;
-                const double z = raw * scale;
-                const double px = ((double)u - cx) / fx * z, py = ((double)v - cy) / fy * z;
-                const double o0 = px - t[0], o1 = py - t[1], o2 = z - t[2];
-                int in = 1;
-                for (int j = 0; j < 3 && in; j++) {
-                    const double local = o0 * r[j] + o1 * r[3 + j] + o2 * r[6 + j];
-                    in = local > lo[j] && local < hi[j];
-                }
-                if (in) inside += (double)(step * step);
-            }
-        }
-        counts[i] = inside;
+        for (int64_t col = 0; col < cols[i]; col++) ray_u[col] = ((double)(u0[i] + col * step) - cx) / fx;
+        const int64_t args_u0 = u0[i], args_v0 = v0[i], n_cols = cols[i], n_rows = rows[i];
+        if (dtype == 0)
+            counts[i] = window_count_u16((const uint16_t *)depth, w, scale, fy, cy, args_u0, args_v0, n_cols, n_rows,
+                                         step, z_near[i], z_far[i], ray_u, r, t, lo, hi);
+        else if (dtype == 1)
+            counts[i] = window_count_f32((const float *)depth, w, scale, fy, cy, args_u0, args_v0, n_cols, n_rows,
+                                         step, z_near[i], z_far[i], ray_u, r, t, lo, hi);
+        else
+            counts[i] = window_count_f64((const double *)depth, w, scale, fy, cy, args_u0, args_v0, n_cols, n_rows,
+                                         step, z_near[i], z_far[i], ray_u, r, t, lo, hi);
     }
+    free(ray_u);
     return E3G_OK;
 }
 
