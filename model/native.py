@@ -56,6 +56,7 @@ __all__ = [
 # call), and every array here has already been made C-contiguous of the right dtype by ``_shaped`` or
 # allocated here. The callers hold a name on each array until the call returns.
 _PTR, _I64, _F64, _F32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double, ctypes.c_float
+_BYTE = ctypes.c_char
 # e3g_grasp_collisions' status for a cloud whose extent needs a larger grid than it builds.
 _TOO_LARGE = 3
 # Depth dtypes e3g_sensor_grasp_counts reads, by its dtype code.
@@ -193,8 +194,15 @@ def _shaped(values: np.ndarray, shape: tuple[int, ...], name: str, dtype: type =
 
 
 def _address(array: np.ndarray) -> int:
-    """The address of a C-contiguous array's first element (the caller keeps the array alive)."""
-    return int(array.__array_interface__["data"][0])
+    """The address of a C-contiguous array's first element (the caller keeps the array alive).
+
+    Through a ctypes view of a writable array's buffer (~0.7 us), else through ``__array_interface__``,
+    which builds a dict each time (~2-3 us; a frame passes ~120 arrays).
+    """
+    try:
+        return ctypes.addressof(_BYTE.from_buffer(array))
+    except (TypeError, ValueError, BufferError):  # read-only, empty or not contiguous
+        return int(array.__array_interface__["data"][0])
 
 
 def _check(status: int, name: str) -> None:
