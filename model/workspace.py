@@ -45,11 +45,12 @@ carries the safety instead.
 Cost. The plane is fitted on a map at most :data:`PLANE_WIDTH_PX` wide: preemptive RANSAC scores all
 hypotheses on a strided sample of the valid points, the extent's hull is taken from the outline of the
 inlier region. Where the install has them, the compiled kernels of :mod:`model.native` run the per-pixel
-and per-point steps (RANSAC, the band and above-plane maps, the label areas, the region's moments) with the
-numpy code's float32/float64 expressions in its order, so both decide bit for bit alike (a test compares
-them); OpenCV keeps the morphology, connected components, contours and hull. On the service's 320×180
-cloud of the tabletop benchmark frame that takes ``auto_workspace`` from 2.3–2.7 ms (numpy) to 1.1 ms
-(session 8, 2-core AMD EPYC). The things are found on a map at most :data:`WORK_WIDTH_PX`
+and per-point steps (RANSAC, the band and above-plane maps, the label areas, the region's moments, and the
+keep test of the grasp centres: pixel, height, hull) with the numpy code's float32/float64 expressions in
+its order, so both decide bit for bit alike (tests compare them); OpenCV keeps the morphology, connected
+components, contours and hull. On the service's 320×180 cloud of the tabletop benchmark frame that takes
+``auto_workspace`` from 2.3–2.7 ms (numpy) to 1.1 ms (session 8, 2-core AMD EPYC), and the keep test of
+512 candidates from 347 to 51 µs (session 9). The things are found on a map at most :data:`WORK_WIDTH_PX`
 wide (the service's ~320-px collision cloud as it is); the extent test is a vectorised convex-polygon
 test. Measured on the postprocess inputs of the 20 real frames cropped to 16:9 and upscaled to
 1280×720 (the 320×180 cloud the detector passes), ``auto_workspace`` + ``keep``, the previous
