@@ -3,6 +3,8 @@
 Protocol (DESIGN §6): a 1280×720 frame resized to the network input (default 640×360), batch 1 and
 batch N, ``--threads`` torch threads (default 2), median of ``--runs`` runs after ``--warmup`` runs.
 
+``--device cuda`` runs the network on a GPU (the pre- and post-processing stay on the CPU, as in
+``serve --device cuda``); its timings wait for the GPU (``torch.cuda.synchronize``) before they stop.
 ``--precision auto|fp32|bf16|int8`` selects the dense pass's precision (``model/precision.py``; auto, the
 default as in ``serve``, is bf16 on CPUs with native bf16, else fp32; the JSON names the one that ran).
 ``--sweep`` prints the cost table of the model card in one JSON object: total p50 against the input
@@ -21,6 +23,7 @@ import json
 import platform
 import resource
 import statistics
+import sys
 import tempfile
 import time
 from typing import Any
@@ -84,10 +87,11 @@ def build_detector(args: argparse.Namespace, size: str | None = None, regions: i
     from model.precision import apply_precision
 
     width, height = parse_size(size or args.size)
+    device = getattr(args, "device", "cpu")
     if args.weights:
-        detector = GraspDetector.from_weights(args.weights, input_size=(width, height))
+        detector = GraspDetector.from_weights(args.weights, input_size=(width, height), device=device)
     else:
-        detector = GraspDetector.random_init(args.variant, input_size=(width, height))
+        detector = GraspDetector.random_init(args.variant, input_size=(width, height), device=device)
     regions = regions or getattr(args, "regions", None)
     if regions:
         config = detector.config
@@ -116,16 +120,20 @@ def run(args: argparse.Namespace, detector: GraspDetector | None = None) -> dict
         torch.full((args.batch, 1, height, width), 0.6),
         torch.tensor([[k.fx / 2, k.fy / 2, k.cx / 2, k.cy / 2]] * args.batch),
         detector.config.input,
-    )
+    ).to(detector.device)
+    # A GPU runs asynchronously: the dense pass's time is only known once it has finished.
+    synchronize = torch.cuda.synchronize if detector.device.type == "cuda" else (lambda: None)
     for _ in range(args.runs):
         results = detector.detect_batch(frames)
         t = results[0].timings_ms
         for name in stages:
             stages[name].append(t[name] if name != "postprocess" else sum(r.timings_ms["postprocess"] for r in results))
         stages["total"][-1] = t["preprocess"] * len(results) + t["network"] + stages["postprocess"][-1]
+        synchronize()
         t0 = time.perf_counter()
         with torch.inference_mode():
             detector.model.forward_dense(x)
+        synchronize()
         dense_only.append((time.perf_counter() - t0) * 1000)
     # The torch network the graphs come from: onnxruntime's stand-in runs no torch convs for the hooks to see.
     macs = count_macs(getattr(detector.model, "net", detector.model), x[:1])
@@ -147,7 +155,10 @@ def run(args: argparse.Namespace, detector: GraspDetector | None = None) -> dict
         "dense_network_ms_p50": round(statistics.median(dense_only), 2),
         "torch_version": torch.__version__,
         "cpu": platform.processor() or platform.machine(),
+        "device": str(detector.device),
     }
+    if detector.device.type == "cuda":
+        out["gpu"] = torch.cuda.get_device_name(detector.device)
     for name, values in stages.items():
         key = "network" if name == "network" else name
         out[f"{key}_ms_p50"] = round(statistics.median(values), 2)
@@ -176,7 +187,7 @@ def cold_start(args: argparse.Namespace, timeout_s: float = 120.0) -> dict[str, 
     argv = ["e3grasp.cli", "serve", "--host", "127.0.0.1", "--num-threads", str(args.threads)]
     argv += ["--log-level", "warning", "--precision", getattr(args, "precision", "auto")]
     argv += ["--weights", args.weights] if args.weights else ["--random-init", "--variant", args.variant]
-    argv += ["--input-size", args.size]
+    argv += ["--input-size", args.size, "--device", getattr(args, "device", "cpu")]
     starts = []
     with tempfile.TemporaryDirectory(prefix="e3grasp-cold-") as cache:
         for _ in range(2):
@@ -345,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="e3grasp bench model", description=__doc__)
     add_common_args(p)
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
+    p.add_argument("--device", type=_device, default="cpu", help="where the network runs: cpu or cuda[:N]")
     p.add_argument("--backend", choices=("torch", "onnx"), default="torch",
                    help="onnx: onnxruntime vs torch side by side (benchmarks/bench_onnx.py)")  # fmt: skip
     p.add_argument("--onnx-dir", default=None, help="with --backend onnx: reuse (or write) the exported graphs here")
@@ -370,19 +382,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _device(text: str) -> str:
+    """argparse type of ``--device``: ``cpu``, ``cuda`` or ``cuda:N``."""
+    if text not in ("cpu", "cuda") and not (text.startswith("cuda:") and text[5:].isdigit()):
+        raise argparse.ArgumentTypeError(f"expected cpu, cuda or cuda:N, got {text!r}")
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
+    from model.precision import PrecisionError
+    from model.weights import WeightsError
+
     args = build_parser().parse_args(argv)
     if args.backend == "onnx":
         from benchmarks.bench_onnx import main as bench_onnx_main
 
         return bench_onnx_main(argv)
-    if args.sweep:
-        out = sweep(args)
-    elif args.ab:
-        out = ab(args)
-    else:
-        out = run(args)
-        if args.cold_start:
-            out["cold_start"] = cold_start(args)
+    try:
+        if args.sweep:
+            out = sweep(args)
+        elif args.ab:
+            out = ab(args)
+        else:
+            out = run(args)
+            if args.cold_start:
+                out["cold_start"] = cold_start(args)
+    except (WeightsError, PrecisionError) as err:  # e.g. --device cuda without a GPU, bf16 without support
+        print(f"e3grasp bench model: {err}", file=sys.stderr)
+        return 2
     print(json.dumps(out, indent=2))
     return 0

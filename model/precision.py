@@ -11,7 +11,8 @@
   ran (``+bf16``, ``+onnx``); ``--precision fp32`` runs torch and gives the same answers on every host.
 
 - ``bf16``: the encoder, FPN and location heatmap head hold bfloat16 weights and run in bfloat16 (oneDNN;
-  AMX on CPUs that have it, which :func:`bf16_supported` checks); their outputs are cast back to float32,
+  AMX on CPUs that have it, which :func:`bf16_supported` checks; on a CUDA detector, a GPU that
+  ``torch.cuda.is_bf16_supported()``); their outputs are cast back to float32,
   so Region Feature Propagation (centre proposal, region sampling), the rotation heatmap head and
   decoding stay float32.
 - ``int8``: the dense graph is exported to ONNX (``model/onnx_export.py``), statically quantised by
@@ -202,7 +203,10 @@ def _use_bf16(detector: GraspDetector) -> GraspDetector:
     net = detector.model
     if not hasattr(net, "dense_dtype"):  # checked first: the same answer on every CPU
         raise PrecisionError(f"bf16 runs the torch network; this detector runs {type(net).__name__}")
-    if not bf16_supported():
+    if detector.device.type == "cuda":
+        if not torch.cuda.is_bf16_supported():
+            raise PrecisionError(f"bf16: {torch.cuda.get_device_name(detector.device)} has no bfloat16 support")
+    elif not bf16_supported():
         raise PrecisionError("bf16 needs a CPU with AVX-512 BF16 or AMX (oneDNN reports no bf16 support)")
     for part in (net.encoder, net.fpn, net.global_heads):
         part.to(torch.bfloat16)
