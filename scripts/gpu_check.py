@@ -19,6 +19,7 @@ Each part records its own error instead of stopping the run, so one call answers
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import platform
 import sys
@@ -46,6 +47,16 @@ def _environment() -> dict[str, Any]:
         env["gpu"] = torch.cuda.get_device_name(0)
         env["cuda"] = torch.version.cuda
         env["bf16"] = torch.cuda.is_bf16_supported()
+    for name in ("numpy", "cv2", "safetensors", "google.protobuf", "grpc", "httpx", "onnxruntime"):
+        try:
+            env[name] = getattr(importlib.import_module(name), "__version__", "?")
+        except ImportError as err:
+            env[name] = f"missing: {err}"
+    try:  # the client package's generated protobuf code must match the installed protobuf runtime
+        importlib.import_module("model.detector")
+        env["detector_imports"] = True
+    except Exception as err:  # any import failure is the finding (next time: carry wheels, device README)
+        env["detector_imports"] = f"{type(err).__name__}: {err}"
     return env
 
 
