@@ -6,27 +6,20 @@ device-specific parts (CUDA synchronisation, the GPU's name, bf16 support) only 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from benchmarks.bench_model import main as bench_main
+from tests.script_module import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _gpu_check():  # type: ignore[no-untyped-def]
-    spec = importlib.util.spec_from_file_location("e3grasp_gpu_check", REPO / "scripts" / "gpu_check.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_gpu_check_runs_every_part_and_writes_its_report(tmp_path: Path) -> None:
-    status = _gpu_check().main(["--out", str(tmp_path), "--device", "cpu", "--runs", "2", "--sizes", "160x96"])
+    gpu_check = load_script(REPO / "scripts" / "gpu_check.py", "e3grasp_gpu_check")
+    status = gpu_check.main(["--out", str(tmp_path), "--device", "cpu", "--runs", "2", "--sizes", "160x96"])
     report = json.loads((tmp_path / "gpu_check.json").read_text())
     assert status == 0, report
     assert report["environment"]["torch"]

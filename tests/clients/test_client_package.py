@@ -3,7 +3,6 @@ met), checks before sending, retry policy."""
 
 from __future__ import annotations
 
-import importlib.util
 import socket
 import subprocess
 import sys
@@ -31,6 +30,8 @@ from grpc_health.v1 import health_pb2
 from packaging.requirements import Requirement
 from packaging.version import Version
 
+from tests.script_module import load_script
+
 REPO = Path(__file__).resolve().parents[2]
 PROTO_PACKAGE = REPO / "clients" / "python" / "e3grasp_client" / "_proto"
 K = {"fx": 100.0, "fy": 100.0, "cx": 32.0, "cy": 24.0}
@@ -56,11 +57,7 @@ def test_client_imports_without_torch_or_model():
 
 def _generate_module() -> ModuleType:
     """protos/generate.py (a script, not a package), imported by path."""
-    spec = importlib.util.spec_from_file_location("e3grasp_protos_generate", REPO / "protos" / "generate.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(REPO / "protos" / "generate.py", "e3grasp_protos_generate")
 
 
 def _lower_bound(requirement: str) -> Version:

@@ -6,28 +6,18 @@ code), loaded here by path because ``scripts/`` is not a package.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
-from types import ModuleType
 
 import pytest
+
+from tests.script_module import load_script
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _load_soak() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("e3grasp_soak", REPO / "scripts" / "soak.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses resolve their module through sys.modules
-    spec.loader.exec_module(module)
-    return module
-
-
-soak = _load_soak()
+soak = load_script(REPO / "scripts" / "soak.py", "e3grasp_soak")
 
 # One-frame batches that each take >= HOLD_MS (--debug-batch-delay-ms): a request sent while another is
 # computing is certainly still queued when its client goes away.
