@@ -1338,6 +1338,7 @@ E3G_API int e3g_decode_grasps(int64_t b, int64_t k, int64_t m, const float *top_
     }
     return E3G_OK;
 }
+
 /* Edge j of a polygon runs from vertex j to vertex j + 1 mod k: (k, 2) differences, or NULL (no memory). */
 static double *polygon_edges(const double *hull, int64_t k) {
     double *edges = malloc((size_t)(k > 0 ? k : 1) * 2 * sizeof(double));
