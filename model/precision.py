@@ -58,6 +58,7 @@ __all__ = [
     "PRECISIONS",
     "PrecisionError",
     "apply_precision",
+    "bundled_frames",
     "auto_runtime",
     "bf16_supported",
     "calibration_frames",
@@ -169,6 +170,16 @@ def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRA
                 view = layout.load_view(scene_id, layout.view_ids(scene_id)[0])
                 frames.append(FrameRequest(view.rgb, view.depth, view.intrinsics, view.depth_scale))
             return frames
+    return [frame for _, frame in bundled_frames(count)]
+
+
+def bundled_frames(count: int | None = None) -> list[tuple[str, FrameRequest]]:
+    """(name, frame) of the repository's sample frames (``samples/scene_*``), then synthetic tabletops.
+
+    Args:
+        count: this many frames, the tabletops (the benchmark's, seeds 0, 1, ...) filling up after the samples,
+            at least one of them; None: every sample and one tabletop.
+    """
     import cv2
 
     from benchmarks.frames import tabletop_frame
@@ -178,11 +189,12 @@ def calibration_frames(data_root: str | Path | None = None, count: int = CALIBRA
         rgb = cv2.cvtColor(cv2.imread(str(folder / "rgb.png")), cv2.COLOR_BGR2RGB)
         depth = cv2.imread(str(folder / "depth.png"), cv2.IMREAD_UNCHANGED)
         k = json.loads((folder / "intrinsics.json").read_text())
-        frames.append(FrameRequest(rgb, depth, k, float(k.get("depth_scale", 0.001))))
-    for seed in range(max(1, count - len(frames))):
+        frames.append((folder.name, FrameRequest(rgb, depth, k, float(k.get("depth_scale", 0.001)))))
+    tabletops = 1 if count is None else max(1, count - len(frames))
+    for seed in range(tabletops):
         rgb, depth, k = tabletop_frame(1280, 720, seed=seed)
-        frames.append(FrameRequest(rgb, depth, k, 0.001))
-    return frames[:count]
+        frames.append(("tabletop" if seed == 0 else f"tabletop_{seed}", FrameRequest(rgb, depth, k, 0.001)))
+    return frames if count is None else frames[:count]
 
 
 def _dense_inputs(detector: GraspDetector, frames: Sequence[FrameRequest]) -> Iterator[np.ndarray]:

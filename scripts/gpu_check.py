@@ -60,32 +60,16 @@ def _environment() -> dict[str, Any]:
     return env
 
 
-def _frames() -> list[tuple[str, Any]]:
-    import cv2
-
-    from benchmarks.frames import tabletop_frame
-    from model.types import FrameRequest
-
-    frames = []
-    for folder in sorted((ROOT / "samples").glob("scene_*")):
-        rgb = cv2.cvtColor(cv2.imread(str(folder / "rgb.png")), cv2.COLOR_BGR2RGB)
-        depth = cv2.imread(str(folder / "depth.png"), cv2.IMREAD_UNCHANGED)
-        k = json.loads((folder / "intrinsics.json").read_text())
-        frames.append((folder.name, FrameRequest(rgb, depth, k, float(k.get("depth_scale", 0.001)))))
-    rgb, depth, k = tabletop_frame(1280, 720)
-    frames.append(("tabletop", FrameRequest(rgb, depth, k, 0.001)))
-    return frames
-
-
 def _agreement(device: str) -> list[dict[str, Any]]:
     import numpy as np
 
     from model.detector import GraspDetector
+    from model.precision import bundled_frames
 
     cpu = GraspDetector.from_weights(WEIGHTS, input_size=(320, 180), device="cpu")
     gpu = GraspDetector.from_weights(WEIGHTS, input_size=(320, 180), device=device)
     rows = []
-    for name, frame in _frames():
+    for name, frame in bundled_frames():
         a, b = cpu.detect_batch([frame])[0].grasps, gpu.detect_batch([frame])[0].grasps
         row: dict[str, Any] = {"frame": name, "grasps_cpu": len(a), "grasps_gpu": len(b)}
         if len(a) and len(b):
