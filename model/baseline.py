@@ -30,8 +30,8 @@ from e3grasp_client.grasps import Grasps
 
 from model.antipodal import estimate_normals  # shared with the detector's geometric ranking
 from model.geometry import depth_to_points
-from model.gripper import GripperGeometry, grasp_collisions
-from model.postprocess import COLLISION_TOLERANCE, COLLISION_VOXEL, EMPTY_THRESHOLD, apply_workspace, grasp_nms
+from model.gripper import GripperGeometry
+from model.postprocess import apply_workspace, collision_checked_nms, grasp_nms
 from model.sensor_check import SensorDepth, recheck_leading
 from model.types import CameraIntrinsics, DetectionResult, DetectOptions, InputError
 
@@ -185,16 +185,11 @@ class AntipodalBaseline:
         warnings: list[str] = []
         grasps = apply_workspace(grasps, depth_m, k, options, warnings)  # workspace_box, workspace="auto"
         if len(grasps) and options.collision_check:
-            check = grasp_collisions(
-                cloud,
-                grasps,
-                self.gripper,
-                empty_threshold=EMPTY_THRESHOLD,
-                voxel_size=COLLISION_VOXEL,
-                collision_tolerance=COLLISION_TOLERANCE,
-            )
-            grasps = grasps[check.valid]
-        grasps = grasps[grasp_nms(grasps, options.nms_distance, options.nms_angle_deg)]
+            grasps = grasps[
+                collision_checked_nms(cloud, grasps, self.gripper, options.nms_distance, options.nms_angle_deg)
+            ]
+        else:
+            grasps = grasps[grasp_nms(grasps, options.nms_distance, options.nms_angle_deg)]
         grasps = grasps[grasps.scores >= options.min_score]
         if len(grasps) and options.collision_check:  # the detector's re-check of its leading grasps, too
             sensor = SensorDepth(depth_m, 1.0, k, np.finfo(np.float32).tiny, np.inf)

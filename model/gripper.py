@@ -29,12 +29,15 @@ few columns and, inside each, a short interval of the sorted coordinate, found b
 Columns no grasp touches are dropped before voxelising. The (grasp, point) pairs are then tested in one
 batched numpy pass. 200 grasps against a 57 k-point cloud: about 2x faster than the per-grasp loop it
 replaced (``grasp_collisions_loop`` in ``benchmarks/reference_postprocess.py``, kept as the reference;
-identical verdicts and counts, ``tests/model/test_postprocess_vectorised.py``).
+identical verdicts and counts, ``tests/model/test_postprocess_vectorised.py``). Where NMS follows the
+check, :func:`ranked_collisions_nms` runs both in one compiled pass over the grasps best first and counts
+only those no kept better grasp suppresses (the same grasps kept; about half the boxes counted).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from e3grasp_client.grasps import Grasps
@@ -46,6 +49,7 @@ __all__ = [
     "CollisionResult",
     "GripperGeometry",
     "grasp_collisions",
+    "ranked_collisions_nms",
     "voxel_downsample",
 ]
 
@@ -342,6 +346,13 @@ def _cropped_centroids(
     return _means_by_key(cropped, keys)
 
 
+def _native_grasps(grasps: Grasps, geometry: GripperGeometry) -> tuple[Any, ...]:
+    """The grasps and the box model as the compiled collision loops take them."""
+    box = (geometry.height, geometry.finger_width, geometry.palm_depth, geometry.palm_thickness,
+           geometry.approach_distance)  # fmt: skip
+    return grasps.rotations, grasps.translations, grasps.widths, grasps.depths, box
+
+
 def grasp_collisions(
     points: np.ndarray,
     grasps: Grasps,
@@ -399,17 +410,7 @@ def grasp_collisions(
             origin,
             spread,
             voxel_size,
-            grasps.rotations,
-            grasps.translations,
-            grasps.widths,
-            grasps.depths,
-            (
-                geometry.height,
-                geometry.finger_width,
-                geometry.palm_depth,
-                geometry.palm_thickness,
-                geometry.approach_distance,
-            ),
+            *_native_grasps(grasps, geometry),
         )
         if counts is not None:
             between, colliding = counts
@@ -471,3 +472,41 @@ def grasp_collisions(
     colliding = np.bincount(np.compress(fingers | behind, grasp), minlength=n).astype(np.int64)
     between = np.bincount(np.compress(along_fingers & (abs_y <= half_w), grasp), minlength=n).astype(np.int64)
     return CollisionResult(colliding > collision_tolerance, between < empty_threshold, between, colliding)
+
+
+def ranked_collisions_nms(
+    points: np.ndarray,
+    grasps: Grasps,
+    geometry: GripperGeometry,
+    nms_distance: float,
+    nms_cos_angle: float,
+    empty_threshold: int = 10,
+    voxel_size: float | None = None,
+    collision_tolerance: int = 0,
+) -> np.ndarray | None:
+    """(N,) bool over grasps given best first: valid (:func:`grasp_collisions`) and kept by the greedy NMS of
+    the valid ones (``model.postprocess.grasp_nms``), in one compiled pass; None without the kernels.
+
+    A grasp that a kept better grasp suppresses is dropped whatever its verdict, so the pass counts points
+    only for the others. ``model.postprocess.collision_checked_nms`` holds the two-step reference.
+
+    Args:
+        points, geometry, empty_threshold, voxel_size, collision_tolerance: as :func:`grasp_collisions`.
+        grasps: N grasps in rank order (best first).
+        nms_distance: translation threshold (m); nms_cos_angle: the cosine of the rotation threshold.
+    """
+    columns, origin, top = _finite_columns(points)
+    _validated_grasps(grasps)
+    if voxel_size is not None and not voxel_size > 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    if len(grasps) == 0 or columns.shape[1] == 0:
+        return None  # nothing to count: the two steps cost no more
+    return native.grasp_collisions_nms_keep(
+        columns,
+        origin,
+        top - origin,
+        voxel_size,
+        *_native_grasps(grasps, geometry),
+        (collision_tolerance, empty_threshold),
+        (nms_distance, nms_cos_angle),
+    )

@@ -35,6 +35,7 @@ __all__ = [
     "depth_cloud",
     "farthest_points",
     "grasp_collision_counts",
+    "grasp_collisions_nms_keep",
     "grasp_nms_keep",
     "inside_convex",
     "library_path",
@@ -97,6 +98,12 @@ def _library() -> ctypes.CDLL | None:
         *[_PTR] * 4, _I64,  # rotations, translations, widths, depths (float64), grasps
         *[_F64] * 5,  # height, finger width, palm depth, palm thickness, approach distance
         _PTR, _PTR,  # between, colliding (int64, out)
+    ]  # fmt: skip
+    lib.e3g_grasp_collisions_nms.restype = ctypes.c_int
+    lib.e3g_grasp_collisions_nms.argtypes = [
+        *lib.e3g_grasp_collisions.argtypes[:-2],  # as e3g_grasp_collisions, without its outputs
+        _I64, _I64, _F64, _F64,  # collision tolerance, empty threshold, NMS distance, cos of the NMS angle
+        _PTR, _PTR, _PTR,  # keep (uint8), between, colliding (int64, -1 where not counted) (out)
     ]  # fmt: skip
     lib.e3g_depth_cloud.restype = ctypes.c_int64
     lib.e3g_depth_cloud.argtypes = [
@@ -282,6 +289,33 @@ def depth_cloud(depth_m: np.ndarray, intrinsics: tuple[float, float, float, floa
     return rows
 
 
+def _collision_call(
+    columns: np.ndarray,
+    origin: np.ndarray,
+    spread: np.ndarray,
+    voxel_size: float | None,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    widths: np.ndarray,
+    depths: np.ndarray,
+    geometry: tuple[float, float, float, float, float],
+) -> tuple[list[np.ndarray], tuple[int | float, ...]]:
+    """The collision kernels' common leading arguments, and the arrays behind them (keep those alive)."""
+    rows = np.ascontiguousarray(columns, dtype=np.float64)
+    if rows.ndim != 2 or rows.shape[0] != 3:
+        raise ValueError(f"columns must have shape (3, P), got {rows.shape}")
+    n = len(widths)
+    arrays = [
+        *rows, _shaped(origin, (3,), "origin"), _shaped(spread, (3,), "spread"),
+        _shaped(rotations, (n, 3, 3), "rotations"), _shaped(translations, (n, 3), "translations"),
+        _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"),
+    ]  # fmt: skip
+    x, y, z, first, extent, rot, trans, width, depth = (_address(a) for a in arrays)
+    voxel = float(voxel_size) if voxel_size is not None else 0.0
+    args = (x, y, z, rows.shape[1], first, extent, voxel, rot, trans, width, depth, n, *map(float, geometry))
+    return arrays, args
+
+
 def grasp_collision_counts(
     columns: np.ndarray,
     origin: np.ndarray,
@@ -305,26 +339,64 @@ def grasp_collision_counts(
     lib = _library()
     if lib is None:
         return None
-    rows = np.ascontiguousarray(columns, dtype=np.float64)
-    n = len(widths)
-    if rows.ndim != 2 or rows.shape[0] != 3:
-        raise ValueError(f"columns must have shape (3, P), got {rows.shape}")
-    between = np.zeros(n, dtype=np.int64)
-    colliding = np.zeros(n, dtype=np.int64)
-    arrays = (
-        *rows, _shaped(origin, (3,), "origin"), _shaped(spread, (3,), "spread"),
-        _shaped(rotations, (n, 3, 3), "rotations"), _shaped(translations, (n, 3), "translations"),
-        _shaped(widths, (n,), "widths"), _shaped(depths, (n,), "depths"), between, colliding,
-    )  # fmt: skip
-    x, y, z, first, extent, rot, trans, width, depth, *out = (_address(a) for a in arrays)
-    status = lib.e3g_grasp_collisions(
-        x, y, z, rows.shape[1], first, extent, float(voxel_size) if voxel_size is not None else 0.0,
-        rot, trans, width, depth, n, *(float(value) for value in geometry), *out,
-    )  # fmt: skip
+    arrays, args = _collision_call(
+        columns, origin, spread, voxel_size, rotations, translations, widths, depths, geometry
+    )
+    between = np.zeros(len(widths), dtype=np.int64)
+    colliding = np.zeros(len(widths), dtype=np.int64)
+    status = lib.e3g_grasp_collisions(*args, _address(between), _address(colliding))
+    del arrays  # held until the call returned
     if status == _TOO_LARGE:  # a cloud spread over tens of metres: the numpy passes take it
         return None
     _check(status, "e3g_grasp_collisions")
     return between, colliding
+
+
+def grasp_collisions_nms_keep(
+    columns: np.ndarray,
+    origin: np.ndarray,
+    spread: np.ndarray,
+    voxel_size: float | None,
+    rotations: np.ndarray,
+    translations: np.ndarray,
+    widths: np.ndarray,
+    depths: np.ndarray,
+    geometry: tuple[float, float, float, float, float],
+    verdict: tuple[int, int],
+    nms: tuple[float, float],
+) -> np.ndarray | None:
+    """(N,) bool: the grasps, given best first, that pass the collision check and then greedy NMS, or None
+    without the kernels (or for a cloud too spread out for the column grid).
+
+    The check of :func:`grasp_collision_counts` (valid: at most ``collision_tolerance`` points colliding and
+    at least ``empty_threshold`` between the fingers) followed by :func:`grasp_nms_keep` on the valid
+    grasps, in one pass that counts only the grasps no kept better grasp suppresses.
+
+    Args:
+        columns, origin, spread, voxel_size, rotations, translations, widths, depths, geometry: as
+            :func:`grasp_collision_counts`, the grasps in rank order.
+        verdict: (collision tolerance, empty threshold).
+        nms: (distance in m, cosine of the angle threshold).
+    """
+    lib = _library()
+    if lib is None:
+        return None
+    arrays, args = _collision_call(
+        columns, origin, spread, voxel_size, rotations, translations, widths, depths, geometry
+    )
+    n = len(widths)
+    keep = np.empty(n, dtype=np.uint8)
+    counts = np.empty((2, n), dtype=np.int64)  # between, colliding; -1 where not counted
+    tolerance, empty_threshold = (int(v) for v in verdict)
+    status = lib.e3g_grasp_collisions_nms(
+        *args, tolerance, empty_threshold, float(nms[0]), float(nms[1]),
+        _address(keep), _address(counts[0]), _address(counts[1]),
+    )  # fmt: skip
+    del arrays
+    if status == _TOO_LARGE:
+        return None
+    _check(status, "e3g_grasp_collisions_nms")
+    return keep.view(np.bool_)
 
 
 def sensor_grasp_counts(

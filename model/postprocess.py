@@ -15,7 +15,7 @@ from e3grasp_client.grasps import Grasps
 from model import native
 from model.antipodal import combine_scores, contact_scores
 from model.geometry import project_points
-from model.gripper import GripperGeometry, grasp_collisions
+from model.gripper import GripperGeometry, grasp_collisions, ranked_collisions_nms
 from model.sensor_check import SensorDepth, recheck_leading
 from model.types import CameraIntrinsics, DetectOptions, InputError
 from model.workspace import MIN_AUTO_GRASPS, auto_workspace, base_up_in_camera, box_keep
@@ -86,6 +86,35 @@ def grasp_nms(grasps: Grasps, distance: float, angle_deg: float) -> np.ndarray:
             break
         keep = updated
     return order[keep]
+
+
+def collision_checked_nms(
+    points: np.ndarray,
+    grasps: Grasps,
+    gripper: GripperGeometry,
+    distance: float,
+    angle_deg: float,
+    empty_threshold: int = EMPTY_THRESHOLD,
+    voxel_size: float | None = COLLISION_VOXEL,
+    collision_tolerance: int = COLLISION_TOLERANCE,
+) -> np.ndarray:
+    """The collision/empty check (:func:`model.gripper.grasp_collisions`), then :func:`grasp_nms` of the valid
+    grasps: indices of the kept grasps, best first.
+
+    A grasp that a kept better grasp suppresses is dropped whatever its verdict, so the compiled pass of
+    :mod:`model.native` walks the grasps best first and checks only the others (about half of them on the
+    sample frames). The two steps stay the reference and the fallback: both keep the same grasps.
+    """
+    order = np.argsort(-grasps.scores, kind="stable")
+    cos_angle = float(np.cos(np.deg2rad(angle_deg)))
+    keep = ranked_collisions_nms(
+        points, grasps[order], gripper, distance, cos_angle, empty_threshold, voxel_size, collision_tolerance
+    )
+    if keep is not None:
+        return order[keep]
+    check = grasp_collisions(points, grasps, gripper, empty_threshold, voxel_size, collision_tolerance)
+    valid = np.flatnonzero(check.valid)
+    return valid[grasp_nms(grasps[valid], distance, angle_deg)]
 
 
 def observed_cloud(depth_m: np.ndarray, intrinsics: CameraIntrinsics, stride: int = 1) -> np.ndarray:
@@ -243,25 +272,29 @@ def _check_and_rank(
     sensor: SensorDepth | None = None,
 ) -> Grasps:
     """Collision/empty check of the best of ``g[index]``, optional geometric ranking, NMS and top-k."""
-    # The collision check dominates post-processing (~75 µs per grasp against a 320-px-wide cloud): check
-    # only the best candidates, enough to fill max_grasps several times over after NMS.
+    # The collision check is post-processing's costliest step: check only the best candidates, enough to
+    # fill max_grasps several times over after NMS.
     limit = max(CANDIDATES_PER_RESULT * options.max_grasps, MIN_CANDIDATES)
     if len(index) > limit:
         index = index[np.argsort(-g.scores[index], kind="stable")[:limit]]
     g = g[index]
-    if len(g) and options.collision_check:
-        result = grasp_collisions(
-            cloud.points(),
-            g,
-            gripper,
-            empty_threshold=EMPTY_THRESHOLD,
-            voxel_size=COLLISION_VOXEL,
-            collision_tolerance=COLLISION_TOLERANCE,
-        )
-        g = g[result.valid]
-    if len(g) and options.rank == "geometry":
-        g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
-    g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
+    if len(g) and options.collision_check and options.rank == "model":
+        # NMS ranks by the network's scores, which the check leaves alone: the two run as one pass.
+        g = g[collision_checked_nms(cloud.points(), g, gripper, options.nms_distance, options.nms_angle_deg)]
+    else:
+        if len(g) and options.collision_check:
+            result = grasp_collisions(
+                cloud.points(),
+                g,
+                gripper,
+                empty_threshold=EMPTY_THRESHOLD,
+                voxel_size=COLLISION_VOXEL,
+                collision_tolerance=COLLISION_TOLERANCE,
+            )
+            g = g[result.valid]
+        if len(g) and options.rank == "geometry":
+            g.scores = combine_scores(g.scores, contact_scores(g, depth_m, intrinsics, gripper)).astype(g.scores.dtype)
+        g = g[grasp_nms(g, options.nms_distance, options.nms_angle_deg)]
     if len(g) and options.collision_check and sensor is not None:
         return recheck_leading(sensor, g, options.max_grasps, gripper)
     return g[: options.max_grasps]

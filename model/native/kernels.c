@@ -16,6 +16,7 @@
  *   e3g_valid_depth, e3g_plane_ransac, e3g_plane_band, e3g_above_plane, e3g_standing_labels,
  *   e3g_region_moments, e3g_inside_convex, e3g_workspace_keep <-> model.workspace's steps of workspace="auto"
  *   e3g_grasp_nms         <->  model.postprocess.grasp_nms (the greedy pass)
+ *   e3g_grasp_collisions_nms <-> model.postprocess.collision_checked_nms (the check, then NMS, in one pass)
  *   e3g_metric_depth, e3g_positive_median <-> model.preprocess's metric depth and valid_depth_median
  *   e3g_decode_grasps     <->  model.decode._decode_numpy (per-grasp arithmetic after torch and numpy's steps)
  *
@@ -77,26 +78,35 @@ static int64_t clamp_index(double value, int64_t n) {
 }
 
 /*
- * Box-gripper verdict counts of n grasps against p points (model.gripper.grasp_collisions).
- *
- * points: three coordinate rows x, y, z (finite; origin is their minimum, spread max - min).
- * voxel_size > 0: the points are first averaged per occupied voxel of the grid anchored at origin (only
- * the voxels some box can reach: whole voxels, so their centroids are unchanged), sums in point order.
- * rotations: (n, 3, 3) row-major; translations: (n, 3); widths, depths: (n,).
- * between[g]: points in the closing region; colliding[g]: points in the fingers, palm or approach corridor.
+ * The spatial index of e3g_grasp_collisions: the test points (voxel centroids, or the raw points) of the
+ * columns some grasp's bounding box reaches, sorted by column, and every grasp's box.
  */
-E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const double *zs, int64_t p,
+typedef struct {
+    int a, c, s;        /* columns over axes a and c; s is culled per point */
+    double cell;        /* column side (m) */
+    int64_t n_a, n_c;   /* columns along a and c */
+    const double *origin;
+    grasp_box *boxes;   /* (n,) */
+    int64_t *starts;    /* (n_a * n_c + 1,) first sorted point of each column */
+    double *sorted[3];  /* (m,) x, y, z of the test points in column order */
+    double x_palm, x_tail, height, finger_width;
+} collision_index;
+
+static void collision_index_free(collision_index *ix) {
+    free(ix->boxes);
+    free(ix->starts);
+    for (int i = 0; i < 3; i++) free(ix->sorted[i]);
+}
+
+/* Builds *ix for the n grasps; E3G_OK, E3G_NO_MEMORY or E3G_TOO_LARGE (then nothing is left to free). */
+static int collision_index_build(collision_index *ix, const double *xs, const double *ys, const double *zs, int64_t p,
                                  const double *origin, const double *spread, double voxel_size,
                                  const double *rotations, const double *translations, const double *widths,
                                  const double *depths, int64_t n, double height, double finger_width,
-                                 double palm_depth, double palm_thickness, double approach_distance,
-                                 int64_t *between, int64_t *colliding) {
+                                 double palm_depth, double palm_thickness, double approach_distance) {
     const double *coords[3] = {xs, ys, zs};
     int status = E3G_NO_MEMORY;
-    memset(between, 0, (size_t)n * sizeof(int64_t));
-    memset(colliding, 0, (size_t)n * sizeof(int64_t));
-    if (n == 0 || p == 0) return E3G_OK;
-    if (n < 0 || p < 0) return E3G_BAD_ARGUMENT;
+    memset(ix, 0, sizeof(*ix));
 
     /* Columns over the two widest axes a and c; the third, s, is culled per point. */
     int a = 0, c = 1, s = 2;
@@ -114,12 +124,14 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
     const int64_t n_c = voxel_size > 0.0 ? (int64_t)(spread[c] / voxel_size) / COLUMN_VOXELS + 1
                                          : (int64_t)(spread[c] / cell) + 1;
     const int64_t n_columns = n_a * n_c;
+    ix->a = a, ix->c = c, ix->s = s, ix->cell = cell, ix->n_a = n_a, ix->n_c = n_c, ix->origin = origin;
+    ix->height = height, ix->finger_width = finger_width;
+    ix->x_palm = -palm_depth;
+    ix->x_tail = ix->x_palm - palm_thickness - approach_distance;
 
-    const double x_palm = -palm_depth;
-    const double x_tail = x_palm - palm_thickness - approach_distance;
-    grasp_box *boxes = malloc((size_t)n * sizeof(grasp_box));
+    grasp_box *boxes = malloc((size_t)(n > 0 ? n : 1) * sizeof(grasp_box));
     unsigned char *touched = calloc((size_t)n_columns, 1);
-    int64_t *points_column = malloc((size_t)p * sizeof(int64_t));
+    int64_t *points_column = malloc((size_t)(p > 0 ? p : 1) * sizeof(int64_t));
     int64_t *starts = calloc((size_t)n_columns + 1, sizeof(int64_t));
     double *cx = NULL, *cy = NULL, *cz = NULL, *sx = NULL, *sy = NULL, *sz = NULL;
     int64_t *member = NULL, *fill = NULL, *cells_a = NULL, *cells_c = NULL;
@@ -129,7 +141,8 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
 
     /* Mark the columns some grasp's bounding box reaches. */
     for (int64_t g = 0; g < n; g++) {
-        boxes[g] = box_of(rotations + 9 * g, translations + 3 * g, widths[g], depths[g], height, finger_width, x_tail);
+        boxes[g] = box_of(rotations + 9 * g, translations + 3 * g, widths[g], depths[g], height, finger_width,
+                          ix->x_tail);
         const grasp_box *b = &boxes[g];
         int64_t a0 = clamp_index((b->centre[a] - b->extent[a] - origin[a]) / cell, n_a);
         int64_t a1 = clamp_index((b->centre[a] + b->extent[a] - origin[a]) / cell, n_a);
@@ -144,8 +157,8 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
         /* Cells as model.gripper._voxel_centroids computes them; columns are whole voxels. The cells along
          * a and c are kept from the first pass (one division each per point, not two). */
         int64_t kept = 0;
-        cells_a = malloc((size_t)p * sizeof(int64_t));
-        cells_c = malloc((size_t)p * sizeof(int64_t));
+        cells_a = malloc((size_t)(p > 0 ? p : 1) * sizeof(int64_t));
+        cells_c = malloc((size_t)(p > 0 ? p : 1) * sizeof(int64_t));
         if (!cells_a || !cells_c) goto done;
         for (int64_t i = 0; i < p; i++) {
             const int64_t ca = (int64_t)((coords[a][i] - origin[a]) / voxel_size);
@@ -203,9 +216,9 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
         }
         free(counts);
     } else {
-        cx = malloc((size_t)p * sizeof(double));
-        cy = malloc((size_t)p * sizeof(double));
-        cz = malloc((size_t)p * sizeof(double));
+        cx = malloc((size_t)(p > 0 ? p : 1) * sizeof(double));
+        cy = malloc((size_t)(p > 0 ? p : 1) * sizeof(double));
+        cz = malloc((size_t)(p > 0 ? p : 1) * sizeof(double));
         if (!cx || !cy || !cz) goto done;
         for (int64_t i = 0; i < p; i++) {
             int64_t column = clamp_index((coords[a][i] - origin[a]) / cell, n_a) * n_c +
@@ -239,39 +252,9 @@ E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const doubl
         sy[fill[j]] = cy[j];
         sz[fill[j]] = cz[j];
     }
-    const double *sorted[3] = {sx, sy, sz};
-
-    const double half_height = height / 2.0;
-    for (int64_t g = 0; g < n; g++) {
-        const grasp_box *b = &boxes[g];
-        const double *r = rotations + 9 * g, *t = translations + 3 * g;
-        const double half_w = widths[g] / 2.0, outer_w = half_w + finger_width, depth = depths[g];
-        const double s_lo = b->centre[s] - b->extent[s], s_hi = b->centre[s] + b->extent[s];
-        int64_t a0 = clamp_index((b->centre[a] - b->extent[a] - origin[a]) / cell, n_a);
-        int64_t a1 = clamp_index((b->centre[a] + b->extent[a] - origin[a]) / cell, n_a);
-        int64_t c0 = clamp_index((b->centre[c] - b->extent[c] - origin[c]) / cell, n_c);
-        int64_t c1 = clamp_index((b->centre[c] + b->extent[c] - origin[c]) / cell, n_c);
-        int64_t inside_between = 0, inside_solid = 0;
-        for (int64_t i = a0; i <= a1; i++) {
-            for (int64_t j = starts[i * n_c + c0]; j < starts[i * n_c + c1 + 1]; j++) {
-                if (sorted[s][j] < s_lo || sorted[s][j] > s_hi) continue;
-                const double o0 = sx[j] - t[0], o1 = sy[j] - t[1], o2 = sz[j] - t[2];
-                /* p_g = R^T (p - t), each row as numpy's einsum sums it: k = 0, 1, 2 in order. */
-                const double zg = o0 * r[2] + o1 * r[5] + o2 * r[8];
-                if (!(fabs(zg) < half_height)) continue;
-                const double x = o0 * r[0] + o1 * r[3] + o2 * r[6];
-                const double abs_y = fabs(o0 * r[1] + o1 * r[4] + o2 * r[7]);
-                const int outer = abs_y < outer_w;
-                const int along_fingers = x > x_palm && x < depth;
-                const int fingers = outer && along_fingers && abs_y > half_w;
-                const int behind = outer && x > x_tail && x < x_palm;
-                inside_solid += fingers || behind;
-                inside_between += along_fingers && abs_y <= half_w;
-            }
-        }
-        between[g] = inside_between;
-        colliding[g] = inside_solid;
-    }
+    /* The index owns these; everything else is scratch. */
+    ix->boxes = boxes, ix->starts = starts, ix->sorted[0] = sx, ix->sorted[1] = sy, ix->sorted[2] = sz;
+    boxes = NULL, starts = NULL, sx = sy = sz = NULL;
     status = E3G_OK;
 
 done:
@@ -294,6 +277,131 @@ done:
     free(voxel_s);
     free(column_slot);
     return status;
+}
+
+/* Grasp g's counts against the index: the points between the fingers, and those in the fingers, the palm or
+ * the approach corridor. */
+static void grasp_box_counts(const collision_index *ix, int64_t g, const double *rotations,
+                             const double *translations, const double *widths, const double *depths,
+                             int64_t *between, int64_t *colliding) {
+    const int a = ix->a, c = ix->c, s = ix->s;
+    const double cell = ix->cell, *origin = ix->origin;
+    const int64_t n_a = ix->n_a, n_c = ix->n_c;
+    const double *sx = ix->sorted[0], *sy = ix->sorted[1], *sz = ix->sorted[2], *along_s = ix->sorted[s];
+    const double half_height = ix->height / 2.0, x_palm = ix->x_palm, x_tail = ix->x_tail;
+    const grasp_box *b = &ix->boxes[g];
+    const double *r = rotations + 9 * g, *t = translations + 3 * g;
+    const double half_w = widths[g] / 2.0, outer_w = half_w + ix->finger_width, depth = depths[g];
+    const double s_lo = b->centre[s] - b->extent[s], s_hi = b->centre[s] + b->extent[s];
+    int64_t a0 = clamp_index((b->centre[a] - b->extent[a] - origin[a]) / cell, n_a);
+    int64_t a1 = clamp_index((b->centre[a] + b->extent[a] - origin[a]) / cell, n_a);
+    int64_t c0 = clamp_index((b->centre[c] - b->extent[c] - origin[c]) / cell, n_c);
+    int64_t c1 = clamp_index((b->centre[c] + b->extent[c] - origin[c]) / cell, n_c);
+    int64_t inside_between = 0, inside_solid = 0;
+    for (int64_t i = a0; i <= a1; i++) {
+        for (int64_t j = ix->starts[i * n_c + c0]; j < ix->starts[i * n_c + c1 + 1]; j++) {
+            if (along_s[j] < s_lo || along_s[j] > s_hi) continue;
+            const double o0 = sx[j] - t[0], o1 = sy[j] - t[1], o2 = sz[j] - t[2];
+            /* p_g = R^T (p - t), each row as numpy's einsum sums it: k = 0, 1, 2 in order. */
+            const double zg = o0 * r[2] + o1 * r[5] + o2 * r[8];
+            if (!(fabs(zg) < half_height)) continue;
+            const double x = o0 * r[0] + o1 * r[3] + o2 * r[6];
+            const double abs_y = fabs(o0 * r[1] + o1 * r[4] + o2 * r[7]);
+            const int outer = abs_y < outer_w;
+            const int along_fingers = x > x_palm && x < depth;
+            const int fingers = outer && along_fingers && abs_y > half_w;
+            const int behind = outer && x > x_tail && x < x_palm;
+            inside_solid += fingers || behind;
+            inside_between += along_fingers && abs_y <= half_w;
+        }
+    }
+    *between = inside_between;
+    *colliding = inside_solid;
+}
+
+/*
+ * Box-gripper verdict counts of n grasps against p points (model.gripper.grasp_collisions).
+ *
+ * points: three coordinate rows x, y, z (finite; origin is their minimum, spread max - min).
+ * voxel_size > 0: the points are first averaged per occupied voxel of the grid anchored at origin (only
+ * the voxels some box can reach: whole voxels, so their centroids are unchanged), sums in point order.
+ * rotations: (n, 3, 3) row-major; translations: (n, 3); widths, depths: (n,).
+ * between[g]: points in the closing region; colliding[g]: points in the fingers, palm or approach corridor.
+ */
+E3G_API int e3g_grasp_collisions(const double *xs, const double *ys, const double *zs, int64_t p,
+                                 const double *origin, const double *spread, double voxel_size,
+                                 const double *rotations, const double *translations, const double *widths,
+                                 const double *depths, int64_t n, double height, double finger_width,
+                                 double palm_depth, double palm_thickness, double approach_distance,
+                                 int64_t *between, int64_t *colliding) {
+    memset(between, 0, (size_t)(n > 0 ? n : 0) * sizeof(int64_t));
+    memset(colliding, 0, (size_t)(n > 0 ? n : 0) * sizeof(int64_t));
+    if (n == 0 || p == 0) return E3G_OK;
+    if (n < 0 || p < 0) return E3G_BAD_ARGUMENT;
+    collision_index ix;
+    const int status = collision_index_build(&ix, xs, ys, zs, p, origin, spread, voxel_size, rotations, translations,
+                                             widths, depths, n, height, finger_width, palm_depth, palm_thickness,
+                                             approach_distance);
+    if (status != E3G_OK) return status;
+    for (int64_t g = 0; g < n; g++)
+        grasp_box_counts(&ix, g, rotations, translations, widths, depths, between + g, colliding + g);
+    collision_index_free(&ix);
+    return E3G_OK;
+}
+
+/* Whether kept grasp j suppresses grasp i in the greedy NMS of e3g_grasp_nms (see there). */
+static inline int nms_suppresses(const double *ti, const double *ri, const double *tj, const double *rj,
+                                 double distance, double cos_angle) {
+    const double dx = ti[0] - tj[0], dy = ti[1] - tj[1], dz = ti[2] - tj[2];
+    if (!(sqrt(dx * dx + dy * dy + dz * dz) < distance)) return 0;
+    double col[3];
+    for (int c = 0; c < 3; c++) col[c] = rj[c] * ri[c] + rj[3 + c] * ri[3 + c] + rj[6 + c] * ri[6 + c];
+    const double first = col[0], rest = col[1] + col[2];
+    const double trace = first + rest > first - rest ? first + rest : first - rest;
+    return (trace - 1.0) / 2.0 > cos_angle;
+}
+
+/*
+ * The collision check and the greedy NMS of model.postprocess (grasp_collisions, keep the valid grasps, then
+ * grasp_nms) in one pass over n grasps given best first: grasp i is kept iff no kept better grasp suppresses
+ * it and it is valid (colliding <= tolerance and between >= empty_threshold). A suppressed grasp is dropped
+ * whatever its verdict, so only the others are counted: the same kept grasps as the two steps, with a
+ * fraction of the boxes counted. Arguments as e3g_grasp_collisions, then NMS's (e3g_grasp_nms); keep: (n,)
+ * 1 or 0; between, colliding: the counts, -1 for a grasp that was not counted.
+ */
+E3G_API int e3g_grasp_collisions_nms(const double *xs, const double *ys, const double *zs, int64_t p,
+                                     const double *origin, const double *spread, double voxel_size,
+                                     const double *rotations, const double *translations, const double *widths,
+                                     const double *depths, int64_t n, double height, double finger_width,
+                                     double palm_depth, double palm_thickness, double approach_distance,
+                                     int64_t collision_tolerance, int64_t empty_threshold, double distance,
+                                     double cos_angle, uint8_t *keep, int64_t *between, int64_t *colliding) {
+    if (n < 0 || p < 0) return E3G_BAD_ARGUMENT;
+    collision_index ix;
+    int status = E3G_OK;
+    if (p > 0 && n > 0) {
+        status = collision_index_build(&ix, xs, ys, zs, p, origin, spread, voxel_size, rotations, translations,
+                                       widths, depths, n, height, finger_width, palm_depth, palm_thickness,
+                                       approach_distance);
+        if (status != E3G_OK) return status;
+    }
+    for (int64_t i = 0; i < n; i++) {
+        const double *ti = translations + 3 * i, *ri = rotations + 9 * i;
+        int suppressed = 0;
+        for (int64_t j = 0; j < i && !suppressed; j++)
+            suppressed = keep[j] && nms_suppresses(ti, ri, translations + 3 * j, rotations + 9 * j, distance, cos_angle);
+        between[i] = colliding[i] = -1;
+        keep[i] = 0;
+        if (suppressed) continue;
+        if (p > 0) {
+            grasp_box_counts(&ix, i, rotations, translations, widths, depths, between + i, colliding + i);
+        } else {
+            between[i] = colliding[i] = 0; /* no points: nothing collides, everything is empty */
+        }
+        keep[i] = (uint8_t)(colliding[i] <= collision_tolerance && between[i] >= empty_threshold);
+    }
+    if (p > 0 && n > 0) collision_index_free(&ix);
+    return E3G_OK;
 }
 
 /*
@@ -1189,19 +1297,10 @@ E3G_API int e3g_grasp_nms(const double *translations, const double *rotations, i
     if (n < 0) return E3G_BAD_ARGUMENT;
     for (int64_t i = 0; i < n; i++) {
         const double *ti = translations + 3 * i, *ri = rotations + 9 * i;
-        int kept = 1;
-        for (int64_t j = 0; j < i && kept; j++) {
-            if (!keep[j]) continue;
-            const double *tj = translations + 3 * j, *rj = rotations + 9 * j;
-            const double dx = ti[0] - tj[0], dy = ti[1] - tj[1], dz = ti[2] - tj[2];
-            if (!(sqrt(dx * dx + dy * dy + dz * dz) < distance)) continue;
-            double col[3];
-            for (int c = 0; c < 3; c++) col[c] = rj[c] * ri[c] + rj[3 + c] * ri[3 + c] + rj[6 + c] * ri[6 + c];
-            const double first = col[0], rest = col[1] + col[2];
-            const double trace = first + rest > first - rest ? first + rest : first - rest;
-            if ((trace - 1.0) / 2.0 > cos_angle) kept = 0;
-        }
-        keep[i] = (uint8_t)kept;
+        int suppressed = 0;
+        for (int64_t j = 0; j < i && !suppressed; j++)
+            suppressed = keep[j] && nms_suppresses(ti, ri, translations + 3 * j, rotations + 9 * j, distance, cos_angle);
+        keep[i] = (uint8_t)!suppressed;
     }
     return E3G_OK;
 }

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -28,6 +29,7 @@ from model.gripper import (
     GRASPNET_EVAL_GRIPPER,
     GripperGeometry,
     grasp_collisions,
+    ranked_collisions_nms,
     voxel_downsample,
 )
 from model.preprocess import PreparedFrame, prepare_frame
@@ -221,6 +223,101 @@ def test_vectorised_nms_equals_the_loop_on_chains() -> None:
     np.testing.assert_array_equal(pp.grasp_nms(shuffled, 0.03, 30.0), grasp_nms_loop(shuffled, 0.03, 30.0))
 
 
+def _check_then_nms(points: np.ndarray, grasps: Grasps, geometry: GripperGeometry, distance: float, angle: float,
+                    **kwargs: Any) -> np.ndarray:  # fmt: skip
+    """The two steps collision_checked_nms joins, as the per-candidate loops compute them."""
+    valid = np.flatnonzero(grasp_collisions_loop(points, grasps, geometry, **kwargs).valid)
+    return valid[grasp_nms_loop(grasps[valid], distance, angle)]
+
+
+def _box_faces(rng: np.random.Generator, half: float, n: int) -> np.ndarray:
+    """n points on the top (z = -half) and the -x and -y faces of a cube of side 2 * half at the origin."""
+    points = rng.uniform(-half, half, (n, 3))
+    face = rng.integers(0, 3, n)
+    points[np.arange(n), np.array([2, 0, 1])[face]] = -half
+    return points
+
+
+def _assert_checked_nms(
+    points: np.ndarray,
+    grasps: Grasps,
+    geometry: GripperGeometry,
+    distance: float,
+    angle: float,
+    empty_threshold: int = 10,
+    voxel_size: float | None = None,
+    collision_tolerance: int = 0,
+) -> np.ndarray:
+    """The one pass keeps what the check followed by the NMS keeps, in the same order; returns it."""
+    verdict = {"empty_threshold": empty_threshold, "voxel_size": voxel_size, "collision_tolerance": collision_tolerance}
+    expected = _check_then_nms(points, grasps, geometry, distance, angle, **verdict)
+    order = np.argsort(-grasps.scores, kind="stable")
+    cos_angle = float(np.cos(np.deg2rad(angle)))
+    keep = ranked_collisions_nms(points, grasps[order], geometry, distance, cos_angle, **verdict)
+    assert keep is not None, "the compiled pass did not run"
+    np.testing.assert_array_equal(order[keep], expected)
+    got = pp.collision_checked_nms(points, grasps, geometry, distance, angle, **verdict)
+    np.testing.assert_array_equal(got, expected)
+    return expected
+
+
+@pytest.mark.parametrize("name", FRAMES)
+def test_checked_nms_keeps_what_the_check_then_nms_keeps_on_recorded_candidates(name: str) -> None:
+    cloud = _cloud(_prepared(name))
+    candidates = _recorded(name)
+    service = {"empty_threshold": pp.EMPTY_THRESHOLD, "voxel_size": pp.COLLISION_VOXEL, "collision_tolerance": 0}
+    best = _top(candidates, pp.MIN_CANDIDATES)
+    kept = _assert_checked_nms(cloud, best, SERVICE_GRIPPER, 0.03, 30.0, **service)
+    # A real case: the check drops some candidates, and the NMS some of the valid ones.
+    valid = grasp_collisions(cloud, best, SERVICE_GRIPPER, pp.EMPTY_THRESHOLD, pp.COLLISION_VOXEL).valid
+    assert 0 < len(kept) < valid.sum() < len(best)
+    for distance, angle in ((0.01, 10.0), (0.1, 60.0)):
+        _assert_checked_nms(cloud, candidates, SERVICE_GRIPPER, distance, angle, **service)
+    _assert_checked_nms(cloud, _top(candidates, 100), GRASPNET_EVAL_GRIPPER, 0.03, 30.0)
+    _assert_checked_nms(cloud, best, SERVICE_GRIPPER, 0.03, 30.0, voxel_size=0.008, collision_tolerance=3,
+                        empty_threshold=0)  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_checked_nms_keeps_what_the_check_then_nms_keeps_on_random_scenes(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # Boxes on a table, grasps clustered on them (so that many suppress each other), tied scores among them.
+    uv = rng.uniform(-0.3, 0.3, (6000, 2))
+    table = np.column_stack([uv, 0.6 + 0.1 * uv[:, 0]])
+    centres = rng.uniform(-0.2, 0.2, (4, 3)) * [1, 1, 0.1] + [0, 0, 0.56]
+    # Their faces towards the camera, as a depth image sees them: a top and two sides each.
+    boxes = [centre + _box_faces(rng, 0.03, 800) for centre in centres]
+    cloud = np.concatenate([table, *boxes])
+    n = 160
+    # Top-down grasps (approach +z, into the scene) over the boxes' tops, closing along a random yaw.
+    yaw = rng.uniform(0, np.pi, n)
+    closing = np.column_stack([np.cos(yaw), np.sin(yaw), np.zeros(n)])
+    approach = np.tile([0.0, 0.0, 1.0], (n, 1))
+    rotations = np.stack([approach, closing, np.cross(approach, closing)], axis=2)
+    centres_of = centres[rng.integers(0, 4, n)] - [0, 0, 0.03]
+    scores = rng.choice([0.2, 0.5, 0.9], n) if seed % 2 else rng.uniform(0, 1, n)  # ties among the odd seeds
+    translations = centres_of + rng.normal(0, [0.01, 0.01, 0.005], (n, 3)) - [0, 0, 0.01]
+    grasps = Grasps(scores, rng.uniform(0.05, 0.1, n), translations, rotations, depths=rng.uniform(0.01, 0.04, n))
+    kept = _assert_checked_nms(cloud, grasps, SERVICE_GRIPPER, 0.03, 30.0, empty_threshold=6, voxel_size=0.005)
+    valid = grasp_collisions(cloud, grasps, SERVICE_GRIPPER, 6, 0.005).valid
+    assert 0 < len(kept) < valid.sum() < n  # the check drops some, the NMS some of the valid ones
+    _assert_checked_nms(cloud, grasps, GripperGeometry(approach_distance=0.1), 0.05, 45.0, voxel_size=0.01,
+                        collision_tolerance=2, empty_threshold=1)  # fmt: skip
+
+
+def test_checked_nms_without_points_or_grasps_falls_back_to_the_two_steps() -> None:
+    grasps = Grasps(np.ones(2), [0.04, 0.06], [[0.0, 0.0, 0.5], [0.1, 0.0, 0.5]], np.tile(np.eye(3), (2, 1, 1)))
+    for points in (np.zeros((0, 3)), np.full((4, 3), np.nan)):
+        assert ranked_collisions_nms(points, grasps, SERVICE_GRIPPER, 0.03, 0.8) is None
+        assert len(pp.collision_checked_nms(points, grasps, SERVICE_GRIPPER, 0.03, 30.0)) == 0  # all empty
+        kept = pp.collision_checked_nms(points, grasps, SERVICE_GRIPPER, 0.03, 30.0, empty_threshold=0)
+        assert kept.tolist() == [0, 1]
+    assert len(pp.collision_checked_nms(np.zeros((5, 3)), grasps[:0], SERVICE_GRIPPER, 0.03, 30.0)) == 0
+    with pytest.raises(ValueError, match="finite"):
+        bad = Grasps(np.ones(1), [np.nan], [[0.0, 0.0, 0.5]], np.eye(3)[None])
+        pp.collision_checked_nms(np.zeros((5, 3)), bad, SERVICE_GRIPPER, 0.03, 30.0)
+
+
 @pytest.mark.parametrize("name", FRAMES)
 def test_postprocess_output_unchanged(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     prep = _prepared(name)
@@ -230,6 +327,7 @@ def test_postprocess_output_unchanged(name: str, monkeypatch: pytest.MonkeyPatch
     got = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
     monkeypatch.setattr(pp, "grasp_collisions", grasp_collisions_loop)
     monkeypatch.setattr(pp, "grasp_nms", grasp_nms_loop)
+    monkeypatch.setattr(pp, "ranked_collisions_nms", lambda *args: None)  # the check, then the NMS
     expected = pp.postprocess(candidates, *args, width_margin=E3GNetConfig().gripper.width_margin)
     assert len(got) > 0
     for field in ("scores", "widths", "translations", "rotations"):
