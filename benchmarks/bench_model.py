@@ -258,7 +258,8 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
     """Replaced loops vs batched code vs compiled loops, interleaved: post-processing and FPS.
 
     ``post_loop``: the per-candidate collision check and loop NMS; ``post_numpy``: the batched numpy passes;
-    ``post_native``: the compiled kernels of :mod:`model.native` (collision and sensor re-check).
+    ``post_native``: the compiled kernels of :mod:`model.native` (the collision check and NMS in one pass,
+    the sensor re-check).
     """
     import functools
 
@@ -269,7 +270,7 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
     from model import postprocess as pp
     from model import region_feature_propagation as rfp
     from model import sensor_check as sc
-    from model.gripper import grasp_collisions
+    from model.gripper import grasp_collisions, ranked_collisions_nms
     from model.preprocess import collate, prepare_frame
     from model.region_feature_propagation import _farthest_point_sample_loop, farthest_point_sample
     from model.types import CameraIntrinsics, DetectOptions
@@ -296,20 +297,27 @@ def ab(args: argparse.Namespace) -> dict[str, Any]:
         with torch.inference_mode():
             detector.model.propose_centers(dense, batch["depth"], batch["intrinsics"])
 
-    def post_patches(collisions: Any, nms: Any, sensor: Any) -> list[tuple[Any, str, Any]]:
-        """The post-processing functions one variant runs, as (module, name, function) patches."""
-        return [(pp, "grasp_collisions", collisions), (pp, "grasp_nms", nms), (sc, "sensor_collisions", sensor)]
+    def post_patches(collisions: Any, nms: Any, sensor: Any, one_pass: Any = None) -> list[tuple[Any, str, Any]]:
+        """The post-processing functions one variant runs, as (module, name, function) patches; without
+        ``one_pass`` (the compiled check-and-NMS pass) the check and the NMS run as two steps."""
+        two_steps = one_pass or (lambda *_: None)
+        return [(pp, "grasp_collisions", collisions), (pp, "grasp_nms", nms), (sc, "sensor_collisions", sensor),
+                (pp, "ranked_collisions_nms", two_steps)]  # fmt: skip
 
     numpy_collisions = functools.partial(grasp_collisions, use_native=False)
     numpy_sensor = functools.partial(sc.sensor_collisions, use_native=False)
     variants = {
         "post_loop": (post, post_patches(grasp_collisions_loop, grasp_nms_loop, numpy_sensor)),
         "post_numpy": (post, post_patches(numpy_collisions, pp.grasp_nms, numpy_sensor)),
-        "post_native": (post, post_patches(grasp_collisions, pp.grasp_nms, sc.sensor_collisions)),
+        "post_native": (
+            post,
+            post_patches(grasp_collisions, pp.grasp_nms, sc.sensor_collisions, ranked_collisions_nms),
+        ),
         "propose_loop": (propose, [(rfp, "farthest_point_sample", _farthest_point_sample_loop)]),
         "propose_batched": (propose, [(rfp, "farthest_point_sample", farthest_point_sample)]),
     }
-    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (sc, "sensor_collisions"), (rfp, "farthest_point_sample")]
+    originals = [(pp, "grasp_collisions"), (pp, "grasp_nms"), (sc, "sensor_collisions"), (rfp, "farthest_point_sample"),
+                 (pp, "ranked_collisions_nms")]  # fmt: skip
     saved = {(m, name): getattr(m, name) for m, name in originals}
     times: dict[str, list[float]] = {name: [] for name in variants}
     try:
