@@ -9,7 +9,7 @@ batch N, ``--threads`` torch threads (default 2), median of ``--runs`` runs afte
 default as in ``serve``, is bf16 on CPUs with native bf16, else fp32; the JSON names the one that ran).
 ``--sweep`` prints the cost table of the model card in one JSON object: total p50 against the input
 size and the number of regions, throughput against the batch size, peak RSS, the cold start of
-``e3grasp serve`` to ``/readyz``, and, with ``--ap-data``, AP at each input size.
+``e3grasp serve`` to ``/readyz``, and, with ``--ap-data``, AP at each input size and number of regions.
 ``--ab`` times the replaced per-candidate post-processing and FPS loops against the batched ones,
 interleaved in the same process, on the benchmark frame (issue 13's A/B).
 """
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import platform
 import resource
@@ -88,15 +87,11 @@ def build_detector(args: argparse.Namespace, size: str | None = None, regions: i
 
     width, height = parse_size(size or args.size)
     device = getattr(args, "device", "cpu")
-    if args.weights:
-        detector = GraspDetector.from_weights(args.weights, input_size=(width, height), device=device)
-    else:
-        detector = GraspDetector.random_init(args.variant, input_size=(width, height), device=device)
     regions = regions or getattr(args, "regions", None)
-    if regions:
-        config = detector.config
-        config = dataclasses.replace(config, region=dataclasses.replace(config.region, inference_regions=int(regions)))
-        detector.model.config = detector.config = config
+    if args.weights:
+        detector = GraspDetector.from_weights(args.weights, device, (width, height), regions=regions)
+    else:
+        detector = GraspDetector.random_init(args.variant, device=device, input_size=(width, height), regions=regions)
     return apply_precision(
         detector,
         getattr(args, "precision", "auto"),
@@ -246,7 +241,7 @@ def sweep(args: argparse.Namespace) -> dict[str, Any]:
         return row
 
     table["by_input_size"] = {size: one(size=size, ap=True) for size in args.sweep_sizes.split(",")}
-    table["by_regions"] = {str(r): one(regions=int(r)) for r in args.sweep_regions.split(",")}
+    table["by_regions"] = {str(r): one(regions=int(r), ap=True) for r in args.sweep_regions.split(",")}
     table["by_batch"] = {str(b): one(batch=int(b)) for b in args.sweep_batches.split(",")}
     table["peak_rss_mb"] = peak_rss_mb()
     table["cold_start"] = cold_start(args)
@@ -381,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep-sizes", default="320x180,480x270,640x360")
     p.add_argument("--sweep-regions", default="32,64,128")
     p.add_argument("--sweep-batches", default="1,2,4,8")
-    p.add_argument("--ap-data", default=None, help="with --sweep: dataset root for AP at each input size")
+    p.add_argument("--ap-data", default=None, help="with --sweep: dataset root for AP by input size and regions")
     p.add_argument("--ap-split", default="seen")
     p.add_argument("--ap-scenes", type=int, default=20)
     p.add_argument("--ap-views", type=int, default=2)

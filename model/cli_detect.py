@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random-init", action="store_true", help="use an untrained seeded model (testing)")
     p.add_argument("--variant", default="s0", help="encoder variant with --random-init")
     p.add_argument("--input-size", default=None, help="network input WxH (default: the model's)")
+    p.add_argument(
+        "--regions", type=int, default=None, help="region centres per frame (default: the model's, 64; fewer is faster)"
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--precision",
@@ -146,9 +149,11 @@ def _build_detector(args: argparse.Namespace) -> Any:
 
     size = parse_size(args.input_size)
     if args.random_init:
-        detector = GraspDetector.random_init(args.variant, device=args.device, input_size=size or (640, 360))
+        detector = GraspDetector.random_init(
+            args.variant, device=args.device, input_size=size or (640, 360), regions=args.regions
+        )
     else:
-        detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=size)
+        detector = GraspDetector.from_weights(args.weights, device=args.device, input_size=size, regions=args.regions)
     return apply_precision(detector, args.precision, cache_dir=args.precision_cache)
 
 

@@ -11,6 +11,9 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+# The most region centres a frame may ask for at inference (the proposal picks them among the heatmap's cells).
+MAX_INFERENCE_REGIONS = 1024
+
 # MobileOne stage widths (stem, stage1..4) and train-time branch counts (Vasu et al., 2023, Table 8).
 MOBILEONE_VARIANTS: dict[str, dict[str, Any]] = {
     "s0": {"widths": (48, 48, 128, 256, 1024), "num_branches": 4},
@@ -178,6 +181,13 @@ class E3GNetConfig:
     def with_input_size(self, width: int, height: int) -> E3GNetConfig:
         """A copy with another network input size (the weights do not depend on it)."""
         return dataclasses.replace(self, input=dataclasses.replace(self.input, width=width, height=height))
+
+    def with_regions(self, regions: int) -> E3GNetConfig:
+        """A copy that picks ``regions`` region centres per frame at inference (the weights do not depend on it:
+        fewer is faster and finds fewer grasps; the model card's cost table has both)."""
+        if not 1 <= regions <= MAX_INFERENCE_REGIONS:
+            raise ValueError(f"regions must be in [1, {MAX_INFERENCE_REGIONS}], got {regions}")
+        return dataclasses.replace(self, region=dataclasses.replace(self.region, inference_regions=int(regions)))
 
     def with_variant(self, variant: str) -> E3GNetConfig:
         """A copy with another encoder variant."""

@@ -93,17 +93,22 @@ class GraspDetector:
         device: str = "cpu",
         input_size: tuple[int, int] | None = None,
         freeze: bool = True,
+        regions: int | None = None,
     ) -> GraspDetector:
         """Load a weights file (default: the bundled ``model/weights/e3gnet-s0.safetensors``).
 
         ``freeze``: trace the fp32 dense pass into a frozen graph on the CPU (see the class docstring).
+        ``regions``: region centres per frame at inference (default: the weights' config, 64).
 
         Raises:
             WeightsError: missing, corrupt or mismatched file (the message names it).
+            ValueError: ``regions`` out of range.
         """
         weights = Path(path) if path is not None else DEFAULT_WEIGHTS
         _check_device(device)
         model, card = load_weights(weights, device="cpu", input_size=input_size)
+        if regions is not None:
+            model.config = model.config.with_regions(regions)
         variant = model.config.encoder.variant
         return cls(model, f"e3gnet-{variant}@{card['sha256'][:12]}", card, device, freeze)
 
@@ -115,10 +120,13 @@ class GraspDetector:
         device: str = "cpu",
         input_size: tuple[int, int] = (640, 360),
         freeze: bool = True,
+        regions: int | None = None,
     ) -> GraspDetector:
         """An untrained model with seeded weights and calibrated BN statistics (grasps are meaningless)."""
         _check_device(device)
         config = E3GNetConfig().with_variant(variant).with_input_size(*input_size)
+        if regions is not None:
+            config = config.with_regions(regions)
         torch.manual_seed(seed)
         model = E3GNet(config)
         _calibrate_batchnorm(model, seed)
@@ -127,11 +135,13 @@ class GraspDetector:
 
     # ------------------------------------------------------------------ introspection
     def info(self) -> dict[str, Any]:
-        """Model id, variant, network input size, post-processing kernels, config and card (JSON-friendly)."""
+        """Model id, variant, network input size, regions per frame, post-processing kernels, config and card
+        (JSON-friendly)."""
         return {
             "model_id": self.model_id,
             "variant": self.config.encoder.variant,
             "input_size": [self.config.input.width, self.config.input.height],
+            "regions": self.config.region.inference_regions,
             "device": str(self.device),
             # "native" where the compiled post-processing loops are built (model/native.py), else "numpy".
             "postprocess_kernels": "native" if native.available() else "numpy",

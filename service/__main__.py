@@ -82,10 +82,14 @@ def load_detector(settings: ServiceSettings) -> Any:
     try:
         if settings.random_init:
             size = settings.input_size or (640, 360)
-            return GraspDetector.random_init(settings.variant, settings.seed, settings.device, size, freeze)
+            return GraspDetector.random_init(
+                settings.variant, settings.seed, settings.device, size, freeze, settings.regions
+            )
         if settings.weights is not None and not Path(settings.weights).is_file():
             raise WeightsLoadError(f"weights file {settings.weights!r} does not exist or is not a file")
-        return GraspDetector.from_weights(settings.weights, settings.device, settings.input_size, freeze)
+        return GraspDetector.from_weights(
+            settings.weights, settings.device, settings.input_size, freeze, settings.regions
+        )
     except (WeightsError, OSError, ValueError, KeyError) as err:
         raise WeightsLoadError(str(err)) from err
 

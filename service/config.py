@@ -14,6 +14,8 @@ from typing import Any, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from model.config import MAX_INFERENCE_REGIONS
+
 # 1280x720 RGB (2.76 MB) + uint16 depth (1.84 MB) = 4.6 MB, over gRPC's 4 MiB default; 32 MiB leaves room
 # for masks and float32 depth at that size and for 1920x1080 frames.
 DEFAULT_MAX_REQUEST_BYTES = 32 * 1024 * 1024
@@ -36,6 +38,13 @@ class ServiceSettings(BaseSettings):
     seed: int = Field(0, description="seed for --random-init")
     input_size: tuple[int, int] | None = Field(
         None, description="network input WIDTHxHEIGHT for --random-init (default: the model's, 640x360)"
+    )
+    regions: int | None = Field(
+        None,
+        ge=1,
+        le=MAX_INFERENCE_REGIONS,
+        description="region centres per frame (default: the model's, 64); fewer is faster and finds fewer "
+        "grasps: the model card's cost table has both",
     )
     device: Literal["cpu", "cuda"] = Field("cpu", description="inference device")
     num_threads: int = Field(2, ge=1, le=256, description="torch intra-op threads of the inference worker")

@@ -255,7 +255,7 @@ class LabelOracle:
         return DetectionResult(grasps=grasps, options=EVAL_DETECT_OPTIONS, model_id=self.model_id)
 
 
-def _load_method(name: str, weights: str | None, precision: str = "fp32") -> Any:
+def _load_method(name: str, weights: str | None, precision: str = "fp32", regions: int | None = None) -> Any:
     if name == "labels":
         return LabelOracle()
     if name == "baseline":
@@ -265,7 +265,7 @@ def _load_method(name: str, weights: str | None, precision: str = "fp32") -> Any
     from model.detector import GraspDetector  # lazy: torch only for the model
     from model.precision import apply_precision
 
-    return apply_precision(GraspDetector.from_weights(weights), precision)
+    return apply_precision(GraspDetector.from_weights(weights, regions=regions), precision)
 
 
 def _load_layout(args: argparse.Namespace) -> tuple[Any, list[int]]:
@@ -301,6 +301,7 @@ def _parser() -> argparse.ArgumentParser:
         help="the model's dense-pass precision (model/precision.py); auto: the service's default on this host "
         "(bf16 with native bf16, else fp32 in onnxruntime)",
     )
+    parser.add_argument("--regions", type=int, help="the model's region centres per frame (default: its own, 64)")
     parser.add_argument("--max-scenes", type=int, help="evaluate only the first N scenes of the split")
     parser.add_argument("--views", type=int, help="views per scene, evenly spread (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="toy-scene seed")
@@ -312,7 +313,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """``e3grasp eval`` entry point; returns the exit code."""
     args = _parser().parse_args(argv)
-    for name in ("max_scenes", "views", "toy"):
+    for name in ("max_scenes", "views", "toy", "regions"):
         value = getattr(args, name)
         if value is not None and value < 1:
             print(f"e3grasp eval: --{name.replace('_', '-')} must be >= 1, got {value}", file=sys.stderr)
@@ -329,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"e3grasp eval: no scenes in split {args.split!r}", file=sys.stderr)
         return 2
     try:
-        method = _load_method(args.method, args.weights, args.precision)
+        method = _load_method(args.method, args.weights, args.precision, args.regions)
     except (OSError, RuntimeError, ValueError) as exc:  # WeightsError and PrecisionError name the cause
         print(f"e3grasp eval: cannot load the {args.method}: {exc}", file=sys.stderr)
         return 2

@@ -180,3 +180,28 @@ def test_theta_candidates_make_one_region_per_bin() -> None:
     assert torch.equal(out["center_uv"][:, :5], out["center_uv"][:, 5:])
     bins = (out["center_theta"] / (np.pi / cfg.head.num_theta_bins)).floor()
     assert (bins[:, :5] != bins[:, 5:]).all()
+
+
+def test_regions_set_the_centres_per_frame_everywhere_a_detector_is_built() -> None:
+    """``regions`` (serve/detect/eval/bench ``--regions``) picks that many centres; the default is the config's."""
+    from model.preprocess import collate, prepare_frame
+    from service.__main__ import load_detector
+    from service.config import parse_settings
+
+    rgb, depth = _frame()
+    default = GraspDetector.random_init("tiny", input_size=(160, 96))
+    assert default.info()["regions"] == default.config.region.inference_regions == 64
+    few = GraspDetector.random_init("tiny", input_size=(160, 96), regions=6)
+    served = load_detector(parse_settings(["--random-init", "--variant", "tiny", "--input-size", "160x96",
+                                           "--regions", "6"]))  # fmt: skip
+    for detector in (few, served):
+        assert detector.info()["regions"] == 6
+        with torch.inference_mode():
+            batch = collate([prepare_frame(FrameRequest(rgb, depth, K, 0.001), detector.config.input)], detector.device)
+            out = detector.model(batch["rgb"], batch["depth"], batch["intrinsics"])
+        assert out["rotation"].shape[:2] == (1, 6)
+        assert detector.detect(rgb, depth, K, depth_scale=0.001).timings_ms["total"] > 0
+    assert GraspDetector.from_weights(regions=16).config.region.inference_regions == 16
+    for bad in (0, 5000):
+        with pytest.raises(ValueError, match="regions"):
+            GraspDetector.random_init("tiny", input_size=(160, 96), regions=bad)

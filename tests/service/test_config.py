@@ -17,6 +17,7 @@ def test_cli_over_env_over_defaults(monkeypatch: pytest.MonkeyPatch):
     assert s.max_delay_ms == 2.0  # the flag wins
     assert s.max_queue_size == 9 and s.input_size == (320, 180) and s.random_init and not s.warmup
     assert parse_settings([]).grpc_port == 50051
+    assert parse_settings([]).regions is None and parse_settings(["--regions", "48"]).regions == 48
 
 
 @pytest.mark.parametrize(
@@ -28,6 +29,8 @@ def test_cli_over_env_over_defaults(monkeypatch: pytest.MonkeyPatch):
         (["--http-port", "9000", "--grpc-port", "9000"], "grpc_port"),
         (["--device", "tpu"], "device"),
         (["--max-delay-ms", "-1"], "max_delay_ms"),
+        (["--regions", "0"], "regions"),
+        (["--regions", "5000"], "regions"),
     ],
 )
 def test_bad_values_are_refused_naming_the_field(argv, field):

@@ -109,6 +109,7 @@ def test_cli_prints_one_json_object(capsys: pytest.CaptureFixture[str]) -> None:
     assert report["AP0.8"] == report["per_mu_AP"]["0.8"] and report["AP0.4"] == report["per_mu_AP"]["0.4"]
     assert report["views"] == 1 and report["counts"]["input"] > 0
     assert e3grasp_main(["eval", "--toy", "1", "--views", "0", "--json"]) == 2
+    assert e3grasp_main(["eval", "--toy", "1", "--regions", "0", "--json"]) == 2
 
 
 def test_cli_label_oracle_reaches_the_ceiling(capsys: pytest.CaptureFixture[str]) -> None:
