@@ -224,7 +224,7 @@ def area_downsample(image: np.ndarray, factor: int) -> np.ndarray | None:
 
     The same bytes as OpenCV for a uint8 (H, W, C) image whose sides are multiples of ``factor`` (its
     rounding: half up for 2, ties to even otherwise); faster than OpenCV from 4x on (1280x720 -> 320x180:
-    0.59 vs 0.97 ms), slower at 2x, where OpenCV has a SIMD path (the caller picks). None
+    ~0.4 against 1.2-1.9 ms), slower at 2x, where OpenCV has a SIMD path (the caller picks). None
     without the kernels or for any other input (the caller runs OpenCV).
     """
     lib = _library()

@@ -599,8 +599,7 @@ E3G_API int64_t e3g_depth_cloud(const float *depth, int64_t h, int64_t w, double
  * for f = 2 (its SIMD path), else the nearest integer (ties to even) of sum * (1.0f / f^2) in float.
  * dst is (h / f, w / f, channels); h and w must be multiples of f.
  */
-/* Sum the f pixels of every output pixel of one row of vertical sums. Inlined with constant f and channels
- * (the common 4x RGB case) the loops unroll; with run-time ones they stay generic. */
+/* Sum the f pixels of every output pixel of one row of vertical sums (the factors other than 4). */
 static inline void area_row_sums(const uint16_t *rows, int64_t ow, int64_t f, int64_t channels, uint32_t *acc) {
     for (int64_t ox = 0; ox < ow; ox++) {
         const uint16_t *block = rows + ox * f * channels;
@@ -610,6 +609,27 @@ static inline void area_row_sums(const uint16_t *rows, int64_t ow, int64_t f, in
             for (int64_t dx = 0; dx < f; dx++) sum += block[dx * channels + ch];
             out[ch] = sum;
         }
+    }
+}
+
+/* f = 4 (1280x720 -> 320x180): the four rows' sums, then every value's sum with the same channel of the next
+ * three pixels, each in one contiguous pass (vectorised), then every fourth pixel's sums rounded as below for
+ * 16 values (ties to even). 4 x 4 x 255 fits uint16. rows, blocks: (w channels,) scratch. */
+static void area_downsample_4(const uint8_t *src, int64_t h, int64_t w, int64_t channels, uint8_t *dst,
+                              uint16_t *rows, uint16_t *blocks) {
+    const int64_t in_values = w * channels, ow = w / 4, oh = h / 4;
+    for (int64_t oy = 0; oy < oh; oy++) {
+        const uint8_t *r0 = src + oy * 4 * in_values, *r1 = r0 + in_values, *r2 = r1 + in_values, *r3 = r2 + in_values;
+        for (int64_t i = 0; i < in_values; i++) rows[i] = (uint16_t)(r0[i] + r1[i] + r2[i] + r3[i]);
+        const uint16_t *next1 = rows + channels, *next2 = next1 + channels, *next3 = next2 + channels;
+        for (int64_t i = 0; i < in_values - 3 * channels; i++)
+            blocks[i] = (uint16_t)(rows[i] + next1[i] + next2[i] + next3[i]);
+        uint8_t *target = dst + oy * ow * channels;
+        for (int64_t ox = 0; ox < ow; ox++)
+            for (int64_t ch = 0; ch < channels; ch++) {
+                const uint16_t sum = blocks[ox * 4 * channels + ch], q = sum >> 4, r = sum & 15;
+                target[ox * channels + ch] = (uint8_t)(q + ((r > 8) | ((r == 8) & (q & 1))));
+            }
     }
 }
 
@@ -633,6 +653,13 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
         free(acc);
         return E3G_NO_MEMORY;
     }
+    if (f == 4) {
+        uint16_t *blocks = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
+        const int status = blocks ? E3G_OK : E3G_NO_MEMORY;
+        if (blocks) area_downsample_4(src, h, w, channels, dst, rows, blocks);
+        free(blocks), free(rows), free(acc);
+        return status;
+    }
     for (int64_t oy = 0; oy < oh; oy++) {
         const uint8_t *first = src + oy * f * in_values;
         for (int64_t i = 0; i < in_values; i++) rows[i] = first[i];
@@ -640,10 +667,7 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
             const uint8_t *row = first + dy * in_values;
             for (int64_t i = 0; i < in_values; i++) rows[i] = (uint16_t)(rows[i] + row[i]);
         }
-        if (f == 4 && channels == 3)
-            area_row_sums(rows, ow, 4, 3, acc);
-        else
-            area_row_sums(rows, ow, f, channels, acc);
+        area_row_sums(rows, ow, f, channels, acc);
         uint8_t *target = dst + oy * row_values;
         if (f == 2) {
             for (int64_t i = 0; i < row_values; i++) target[i] = (uint8_t)((acc[i] + 2) >> 2);

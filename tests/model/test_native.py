@@ -12,15 +12,18 @@ from model.preprocess import prepare_frame
 from model.types import FrameRequest
 
 
-@pytest.mark.parametrize("factor", [2, 3, 4, 5, 6, 8])
+@pytest.mark.parametrize("factor", [2, 3, 4, 5, 6, 8, 16, 32])
 def test_equals_opencv_inter_area_for_integer_scales(factor: int) -> None:
+    """4x (its own contiguous uint16 passes) and the other factors (pixel by pixel), any channel count."""
     rng = np.random.default_rng(factor)
-    for trial in range(6):
-        h, w = factor * int(rng.integers(8, 120)), factor * int(rng.integers(8, 160))
-        channels = (3, 3, 3, 3, 1, 4)[trial]  # RGB (the unrolled 4x path), then the generic loops
+    for trial in range(7):
+        h, w = factor * int(rng.integers(8, 60)), factor * int(rng.integers(8, 80))
+        channels = (3, 3, 3, 3, 1, 4, 3)[trial]
         image = rng.integers(0, 256, (h, w, channels), dtype=np.uint8)
         if trial % 2:
             image = image // 64 * 64  # block sums that land exactly between two integers: the rounding rule
+        if trial == 6:
+            image[: h // 2] = 255  # the largest block sums
         expected = cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
         expected = expected.reshape(h // factor, w // factor, channels)  # OpenCV drops a single channel's axis
         got = native.area_downsample(image, factor)
