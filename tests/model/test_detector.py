@@ -201,7 +201,7 @@ def test_regions_set_the_centres_per_frame_everywhere_a_detector_is_built() -> N
             out = detector.model(batch["rgb"], batch["depth"], batch["intrinsics"])
         assert out["rotation"].shape[:2] == (1, 6)
         assert detector.detect(rgb, depth, K, depth_scale=0.001).timings_ms["total"] > 0
-    assert GraspDetector.from_weights(regions=16).config.region.inference_regions == 16
+    assert GraspDetector.from_weights(freeze=False, regions=16).config.region.inference_regions == 16
     for bad in (0, 5000):
         with pytest.raises(ValueError, match="regions"):
             GraspDetector.random_init("tiny", input_size=(160, 96), regions=bad)

@@ -59,6 +59,12 @@ def test_the_kernel_wrappers_refuse_arrays_of_the_wrong_length() -> None:
     assert native.grasp_collision_counts(cloud, low, high - low, 0.005, *good, geometry) is not None
     with pytest.raises(ValueError, match="translations"):
         native.grasp_collision_counts(cloud, low, high - low, 0.005, good[0], good[1][:1], *good[2:], geometry)
+    nms = ((0, 6), (0.03, 0.8))
+    assert native.grasp_collisions_nms_keep(cloud, low, high - low, 0.005, *good, geometry, *nms) is not None
+    with pytest.raises(ValueError, match="depths"):
+        native.grasp_collisions_nms_keep(cloud, low, high - low, 0.005, *good[:3], good[3][:1], geometry, *nms)
+    with pytest.raises(ValueError, match="columns"):
+        native.grasp_collisions_nms_keep(cloud[:2], low, high - low, 0.005, *good, geometry, *nms)
     depth = np.full((40, 60), 500, np.uint16)
     poses = (np.tile(np.eye(3), (2, 1, 1)), np.full((2, 3), 0.5), np.full(2, 0.05), np.full(2, 0.02))
     args = (0.001, (50.0, 50.0, 30.0, 20.0), (0.1, 2.0))
