@@ -346,6 +346,17 @@ def _cropped_centroids(
     return _means_by_key(cropped, keys)
 
 
+def _checked_inputs(
+    points: np.ndarray, grasps: Grasps, voxel_size: float | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The collision checks' input validation: the cloud's finite coordinate rows and their bounds."""
+    columns, origin, top = _finite_columns(points)
+    _validated_grasps(grasps)
+    if voxel_size is not None and not voxel_size > 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    return columns, origin, top
+
+
 def _native_grasps(grasps: Grasps, geometry: GripperGeometry) -> tuple[Any, ...]:
     """The grasps and the box model as the compiled collision loops take them."""
     box = (geometry.height, geometry.finger_width, geometry.palm_depth, geometry.palm_thickness,
@@ -394,10 +405,7 @@ def grasp_collisions(
         >>> bool(r.colliding[0]), bool(r.empty[0])
         (False, True)
     """
-    columns, origin, top = _finite_columns(points)
-    _validated_grasps(grasps)
-    if voxel_size is not None and not voxel_size > 0:
-        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    columns, origin, top = _checked_inputs(points, grasps, voxel_size)
     n = len(grasps)
     zeros = np.zeros(n, dtype=np.int64)
     if n == 0 or columns.shape[1] == 0:
@@ -495,10 +503,7 @@ def ranked_collisions_nms(
         grasps: N grasps in rank order (best first).
         nms_distance: translation threshold (m); nms_cos_angle: the cosine of the rotation threshold.
     """
-    columns, origin, top = _finite_columns(points)
-    _validated_grasps(grasps)
-    if voxel_size is not None and not voxel_size > 0:
-        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    columns, origin, top = _checked_inputs(points, grasps, voxel_size)
     if len(grasps) == 0 or columns.shape[1] == 0:
         return None  # nothing to count: the two steps cost no more
     return native.grasp_collisions_nms_keep(

@@ -103,7 +103,7 @@ def _library() -> ctypes.CDLL | None:
     lib.e3g_grasp_collisions_nms.argtypes = [
         *lib.e3g_grasp_collisions.argtypes[:-2],  # as e3g_grasp_collisions, without its outputs
         _I64, _I64, _F64, _F64,  # collision tolerance, empty threshold, NMS distance, cos of the NMS angle
-        _PTR, _PTR, _PTR,  # keep (uint8), between, colliding (int64, -1 where not counted) (out)
+        _PTR,  # keep (uint8, out)
     ]  # fmt: skip
     lib.e3g_depth_cloud.restype = ctypes.c_int64
     lib.e3g_depth_cloud.argtypes = [
@@ -384,14 +384,11 @@ def grasp_collisions_nms_keep(
     arrays, args = _collision_call(
         columns, origin, spread, voxel_size, rotations, translations, widths, depths, geometry
     )
-    n = len(widths)
-    keep = np.empty(n, dtype=np.uint8)
-    counts = np.empty((2, n), dtype=np.int64)  # between, colliding; -1 where not counted
+    keep = np.empty(len(widths), dtype=np.uint8)
     tolerance, empty_threshold = (int(v) for v in verdict)
     status = lib.e3g_grasp_collisions_nms(
-        *args, tolerance, empty_threshold, float(nms[0]), float(nms[1]),
-        _address(keep), _address(counts[0]), _address(counts[1]),
-    )  # fmt: skip
+        *args, tolerance, empty_threshold, float(nms[0]), float(nms[1]), _address(keep)
+    )
     del arrays
     if status == _TOO_LARGE:
         return None

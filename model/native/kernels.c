@@ -367,7 +367,7 @@ static inline int nms_suppresses(const double *ti, const double *ri, const doubl
  * it and it is valid (colliding <= tolerance and between >= empty_threshold). A suppressed grasp is dropped
  * whatever its verdict, so only the others are counted: the same kept grasps as the two steps, with a
  * fraction of the boxes counted. Arguments as e3g_grasp_collisions, then NMS's (e3g_grasp_nms); keep: (n,)
- * 1 or 0; between, colliding: the counts, -1 for a grasp that was not counted.
+ * 1 or 0.
  */
 E3G_API int e3g_grasp_collisions_nms(const double *xs, const double *ys, const double *zs, int64_t p,
                                      const double *origin, const double *spread, double voxel_size,
@@ -375,7 +375,7 @@ E3G_API int e3g_grasp_collisions_nms(const double *xs, const double *ys, const d
                                      const double *depths, int64_t n, double height, double finger_width,
                                      double palm_depth, double palm_thickness, double approach_distance,
                                      int64_t collision_tolerance, int64_t empty_threshold, double distance,
-                                     double cos_angle, uint8_t *keep, int64_t *between, int64_t *colliding) {
+                                     double cos_angle, uint8_t *keep) {
     if (n < 0 || p < 0) return E3G_BAD_ARGUMENT;
     collision_index ix;
     int status = E3G_OK;
@@ -390,15 +390,11 @@ E3G_API int e3g_grasp_collisions_nms(const double *xs, const double *ys, const d
         int suppressed = 0;
         for (int64_t j = 0; j < i && !suppressed; j++)
             suppressed = keep[j] && nms_suppresses(ti, ri, translations + 3 * j, rotations + 9 * j, distance, cos_angle);
-        between[i] = colliding[i] = -1;
         keep[i] = 0;
         if (suppressed) continue;
-        if (p > 0) {
-            grasp_box_counts(&ix, i, rotations, translations, widths, depths, between + i, colliding + i);
-        } else {
-            between[i] = colliding[i] = 0; /* no points: nothing collides, everything is empty */
-        }
-        keep[i] = (uint8_t)(colliding[i] <= collision_tolerance && between[i] >= empty_threshold);
+        int64_t between = 0, colliding = 0; /* no points: nothing collides, everything is empty */
+        if (p > 0) grasp_box_counts(&ix, i, rotations, translations, widths, depths, &between, &colliding);
+        keep[i] = (uint8_t)(colliding <= collision_tolerance && between >= empty_threshold);
     }
     if (p > 0 && n > 0) collision_index_free(&ix);
     return E3G_OK;
@@ -636,7 +632,15 @@ static void area_downsample_4(const uint8_t *src, int64_t h, int64_t w, int64_t 
 E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int64_t channels, int64_t f,
                                    uint8_t *dst) {
     if (f < 1 || channels < 1 || h < 0 || w < 0 || h % f != 0 || w % f != 0 || f > 256) return E3G_BAD_ARGUMENT; /* f rows of 255 fit uint16 */
-    const int64_t oh = h / f, ow = w / f, row_values = ow * channels;
+    const int64_t oh = h / f, ow = w / f, row_values = ow * channels, in_values = w * channels;
+    if (f == 4) {
+        uint16_t *rows4 = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
+        uint16_t *blocks = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
+        const int status = rows4 && blocks ? E3G_OK : E3G_NO_MEMORY;
+        if (status == E3G_OK) area_downsample_4(src, h, w, channels, dst, rows4, blocks);
+        free(rows4), free(blocks);
+        return status;
+    }
     uint32_t *acc = malloc((size_t)(row_values > 0 ? row_values : 1) * sizeof(uint32_t));
     if (!acc) return E3G_NO_MEMORY;
     const float scale = 1.0f / (float)(f * f);
@@ -646,19 +650,11 @@ E3G_API int e3g_area_downsample_u8(const uint8_t *src, int64_t h, int64_t w, int
         shift = 0;
         while ((INT64_C(1) << shift) < f * f) shift++;
     }
-    const int64_t in_values = w * channels;
     /* Sums of f rows, value by value (contiguous: the compiler vectorises it), then of f pixels. */
     uint16_t *rows = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
     if (!rows) {
         free(acc);
         return E3G_NO_MEMORY;
-    }
-    if (f == 4) {
-        uint16_t *blocks = malloc((size_t)(in_values > 0 ? in_values : 1) * sizeof(uint16_t));
-        const int status = blocks ? E3G_OK : E3G_NO_MEMORY;
-        if (blocks) area_downsample_4(src, h, w, channels, dst, rows, blocks);
-        free(blocks), free(rows), free(acc);
-        return status;
     }
     for (int64_t oy = 0; oy < oh; oy++) {
         const uint8_t *first = src + oy * f * in_values;
